@@ -1,0 +1,5 @@
+"""Allow ``python -m semcli``."""
+
+from semcli.cli import main
+
+main()

@@ -1,0 +1,1 @@
+"""Thin CLI commands: parse options, call the pipeline, print results. Heavy imports stay inside."""
