@@ -92,9 +92,7 @@ def image_array(msg: Any, topic: str) -> np.ndarray:
 
 
 def compressed_image_msg(ns: int, frame_id: str, data: bytes, fmt: str) -> Any:
-    return _types()[COMPRESSED_IMAGE](
-        header=header(ns, frame_id), format=fmt, data=np.frombuffer(data, dtype=np.uint8)
-    )
+    return _types()[COMPRESSED_IMAGE](header=header(ns, frame_id), format=fmt, data=np.frombuffer(data, dtype=np.uint8))
 
 
 def camera_info_msg(ns: int, frame_id: str, k: CameraIntrinsics) -> Any:
@@ -200,9 +198,7 @@ def imu_msg(frame_id: str, s: ImuSample, accel_var: float, gyro_var: float) -> A
         orientation_covariance=cov_unknown,
         angular_velocity=v3(x=s.angular_velocity[0], y=s.angular_velocity[1], z=s.angular_velocity[2]),
         angular_velocity_covariance=np.eye(3).reshape(-1) * gyro_var,
-        linear_acceleration=v3(
-            x=s.linear_acceleration[0], y=s.linear_acceleration[1], z=s.linear_acceleration[2]
-        ),
+        linear_acceleration=v3(x=s.linear_acceleration[0], y=s.linear_acceleration[1], z=s.linear_acceleration[2]),
         linear_acceleration_covariance=np.eye(3).reshape(-1) * accel_var,
     )
 

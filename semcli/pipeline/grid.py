@@ -1,0 +1,74 @@
+"""The map container shared by fusion (which fills it) and export (which writes it).
+
+Cell (row i, col j) covers x in [x0 + j·res, x0 + (j+1)·res) and y in [y0 + i·res, y0 + (i+1)·res) of
+the gravity-aligned map frame; row 0 is the smallest y. Memory depends on the mapped area only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from semcli.classes import NUM_CLASSES, TRAVERSABLE, UNOBSERVED
+
+
+@dataclass(frozen=True)
+class GridGeometry:
+    """Size, resolution (m per cell) and origin (x0, y0 of the cell corner at row 0, col 0)."""
+
+    rows: int
+    cols: int
+    resolution: float
+    origin_xy: tuple[float, float]
+
+    def cell_of(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Row and column indices of map-frame points (may fall outside the grid)."""
+        col = np.floor((x - self.origin_xy[0]) / self.resolution).astype(np.int64)
+        row = np.floor((y - self.origin_xy[1]) / self.resolution).astype(np.int64)
+        return row, col
+
+    def cell_centres(self) -> tuple[np.ndarray, np.ndarray]:
+        """x (cols,) and y (rows,) coordinates of the cell centres."""
+        x = self.origin_xy[0] + (np.arange(self.cols) + 0.5) * self.resolution
+        y = self.origin_xy[1] + (np.arange(self.rows) + 0.5) * self.resolution
+        return x, y
+
+
+@dataclass
+class ElevationMap:
+    """Fused layers: height and its variance (nan where unobserved), measurement counts and class evidence."""
+
+    geometry: GridGeometry
+    height: np.ndarray = field(init=False)
+    """(rows, cols) float32 fused height, nan where unobserved."""
+    variance: np.ndarray = field(init=False)
+    """(rows, cols) float32 height variance σh², nan where unobserved."""
+    count: np.ndarray = field(init=False)
+    """(rows, cols) uint32 number of height measurements fused into the cell."""
+    class_evidence: np.ndarray = field(init=False)
+    """(rows, cols, NUM_CLASSES) float32 per-class observation weights (decayed counts)."""
+
+    def __post_init__(self) -> None:
+        shape = (self.geometry.rows, self.geometry.cols)
+        self.height = np.full(shape, np.nan, np.float32)
+        self.variance = np.full(shape, np.nan, np.float32)
+        self.count = np.zeros(shape, np.uint32)
+        self.class_evidence = np.zeros((*shape, NUM_CLASSES), np.float32)
+
+    def classes(self, dominance: float) -> np.ndarray:
+        """(rows, cols) uint8 class layer: the dominant class where its share of the evidence exceeds
+        ``dominance`` (0.8 in the paper), OBSTACLE where no class dominates, UNOBSERVED where nothing was seen."""
+        from semcli.classes import SemanticClass
+
+        total = self.class_evidence.sum(axis=2)
+        best = self.class_evidence.argmax(axis=2).astype(np.uint8)
+        share = np.divide(self.class_evidence.max(axis=2), total, out=np.zeros_like(total), where=total > 0)
+        out = np.where(share > dominance, best, np.uint8(SemanticClass.OBSTACLE)).astype(np.uint8)
+        out[best == SemanticClass.BACKGROUND] = SemanticClass.OBSTACLE
+        out[total <= 0] = UNOBSERVED
+        return out
+
+    def traversable(self, dominance: float) -> np.ndarray:
+        """(rows, cols) bool: cells whose class is ground or stairs."""
+        return np.isin(self.classes(dominance), [int(c) for c in TRAVERSABLE])
