@@ -1,0 +1,467 @@
+"""Stage 0: recordings (MCAP sessions, rosbag2, ROS 1 and RealSense SDK bags) -> time-synchronised Frames.
+
+Opening a recording scans it once: topics are chosen by message type (overridable), camera infos, /tf,
+/tf_static, IMU and the ground-truth grid are read, and image header stamps are taken without decoding
+pixels so depth can be paired with the nearest color frame. :meth:`Source.frames` then streams the pixels.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+
+from semcli.errors import InputError
+from semcli.pipeline.frame import (
+    CameraIntrinsics,
+    Frame,
+    FrameGroundTruth,
+    GridGroundTruth,
+    ImuSample,
+    RigidTransform,
+)
+from semcli.session import images
+from semcli.session import messages as m
+from semcli.session import realsense_sdk as rs
+from semcli.session import topics as names
+from semcli.session.discovery import Streams, TopicOverrides, select_streams
+from semcli.session.reader import RawMessage, Recording, Recovery, open_recording
+from semcli.session.tf import TfBuffer
+
+__all__ = [
+    "Pairing",
+    "Source",
+    "Streams",
+    "TopicOverrides",
+    "combine_accel_gyro",
+    "open_source",
+    "pair_nearest",
+    "pair_tolerance_ns",
+]
+
+DEFAULT_DEPTH_UNITS_M = 0.001
+FALLBACK_PAIR_DT_NS = 100_000_000
+
+
+@dataclass(frozen=True)
+class Pairing:
+    """How depth frames were matched to color frames (nearest stamp, each color used once)."""
+
+    pairs: int
+    depth_without_color: int
+    color_unused: int
+    max_dt_ns: int
+    mean_abs_dt_ns: float
+
+
+def pair_nearest(depth_ns: np.ndarray, color_ns: np.ndarray, max_dt_ns: int) -> np.ndarray:
+    """Index of the color frame paired with each depth frame (-1 for none): candidates are the two color
+    stamps around each depth stamp, taken greedily by |dt| so each color frame is used at most once."""
+    out = np.full(len(depth_ns), -1, np.int64)
+    if len(depth_ns) == 0 or len(color_ns) == 0:
+        return out
+    order = np.argsort(color_ns, kind="stable")
+    sorted_c = color_ns[order]
+    right = np.searchsorted(sorted_c, depth_ns)
+    cands = [
+        (abs(int(depth_ns[i]) - int(sorted_c[j])), i, int(order[j]))
+        for i in range(len(depth_ns))
+        for j in (right[i] - 1, right[i])
+        if 0 <= j < len(sorted_c)
+    ]
+    used: set[int] = set()
+    for dt, i, j in sorted(cands):
+        if dt <= max_dt_ns and out[i] < 0 and j not in used:
+            out[i] = j
+            used.add(j)
+    return out
+
+
+@dataclass
+class _Scan:
+    """What one pass over the small messages and the image header stamps yields."""
+
+    stamps: dict[str, list[int]] = field(default_factory=dict)
+    first: dict[str, Any] = field(default_factory=dict)
+    tf: TfBuffer = field(default_factory=TfBuffer)
+    imu: dict[str, tuple[str, list[ImuSample]]] = field(default_factory=dict)
+    """IMU topic -> (frame id, samples in stamp order)."""
+    depth_units_m: float | None = None
+    device: dict[str, str] = field(default_factory=dict)
+    grid: dict[str, Any] = field(default_factory=dict)
+
+
+def _scan(rec: Recording, streams: Streams) -> _Scan:
+    """Read everything but the pixels: stamps, first messages, transforms, IMU, options, grid truth."""
+    types = {t: i.msgtype for t, i in rec.topics.items()}
+    image_topics = {t for t in (streams.depth, streams.color, streams.gt_class, streams.gt_instance) if t}
+    info_topics = {t for t in (streams.depth_info, streams.color_info) if t}
+    tf_topics = {t for t, ty in types.items() if ty == m.TF_MESSAGE}
+    extrinsics = set(rs.extrinsic_topics(types))
+    units = rs.depth_units_topic(types)
+    dev_info = set(rs.info_topics(types))
+    grid = {names.GT_GRID_INFO, names.GT_HEIGHT_GRID, names.GT_CLASS_GRID} & set(types)
+    imu_topics = {t for t in (streams.imu, streams.accel, streams.gyro) if t}
+    singles = imu_topics | ({units} if units else set())
+    scan = _Scan(stamps={t: [] for t in image_topics})
+    for raw in rec.messages(image_topics | info_topics | tf_topics | extrinsics | dev_info | grid | singles):
+        topic = raw.topic
+        if topic in image_topics:
+            scan.stamps[topic].append(rec.header_stamp_ns(raw))
+            if topic not in scan.first:
+                scan.first[topic] = rec.decode(raw)
+        elif topic in info_topics:
+            scan.first.setdefault(topic, rec.decode(raw))
+        elif topic in tf_topics:
+            static = topic.endswith("tf_static")
+            for tr in rec.decode(raw).transforms:
+                t = m.rigid_from_transform_msg(tr.transform)
+                scan.tf.add(tr.header.frame_id, tr.child_frame_id, m.stamp_ns(tr.header.stamp), t, static=static)
+        elif topic in extrinsics:
+            parent, child, t = rs.extrinsic_edge(topic, rec.decode(raw))
+            scan.tf.add(parent, child, 0, t, static=True)
+        elif topic in imu_topics:
+            msg = rec.decode(raw)
+            scan.imu.setdefault(topic, (str(msg.header.frame_id), []))[1].append(m.imu_sample_from_msg(msg))
+        elif topic == units:
+            scan.depth_units_m = rs.option_value(rec.decode(raw))
+        elif topic in dev_info:
+            scan.device.update(rs.info_items(rec.decode(raw)))
+        elif topic in grid:
+            scan.grid[topic] = rec.decode(raw)
+    for _, samples in scan.imu.values():
+        samples.sort(key=lambda s: s.stamp_ns)
+    return scan
+
+
+def _grid_truth(scan: _Scan, label: str) -> GridGroundTruth | None:
+    if len(scan.grid) < 3:
+        return None
+    info = scan.grid[names.GT_GRID_INFO]
+    height = m.image_array(scan.grid[names.GT_HEIGHT_GRID], f"{label}: {names.GT_HEIGHT_GRID}")
+    classes = m.image_array(scan.grid[names.GT_CLASS_GRID], f"{label}: {names.GT_CLASS_GRID}")
+    if height.shape != (int(info.height), int(info.width)) or classes.shape != height.shape:
+        raise InputError(f"{label}: {names.GT_HEIGHT_GRID} / {names.GT_CLASS_GRID} do not match {names.GT_GRID_INFO}")
+    origin = (float(info.origin.position.x), float(info.origin.position.y))
+    return GridGroundTruth(height.astype(np.float32), classes.astype(np.uint8), float(info.resolution), origin)
+
+
+class Source:
+    """A recording opened for the pipeline: ``frames()`` yields synchronised :class:`Frame` objects.
+
+    Public attributes: ``path``, ``recording`` (the container reader), ``streams`` (chosen topics),
+    ``depth_intrinsics``, ``color_intrinsics`` (None without color), ``depth_to_color``, ``aligned``,
+    ``depth_units_m``, ``pairing``, ``ground_truth_grid``, ``metadata`` and ``recovery``.
+    """
+
+    def __init__(self, path: Path, topics: TopicOverrides | None = None, *, max_pair_dt_s: float | None = None):
+        self.path = path
+        self.recording = open_recording(path)
+        try:
+            self._open(topics or TopicOverrides(), max_pair_dt_s)
+        except BaseException:
+            self.recording.close()
+            raise
+
+    def _open(self, overrides: TopicOverrides, max_pair_dt_s: float | None) -> None:
+        rec = self.recording
+        types = {t: i.msgtype for t, i in rec.topics.items()}
+        self.streams = select_streams(self.path, types, overrides)
+        self._scan = _scan(rec, self.streams)
+        if not self._scan.stamps[self.streams.depth]:
+            raise InputError(f"{self.path}: depth topic {self.streams.depth} holds no messages")
+        self.depth_units_m = self._scan.depth_units_m or DEFAULT_DEPTH_UNITS_M
+        self._geometry(rs.is_sdk_recording(types))
+        self._pair(max_pair_dt_s)
+        self.ground_truth_grid = _grid_truth(self._scan, str(self.path))
+        self.metadata: dict[str, dict[str, str]] = dict(rec.metadata)
+        if self._scan.device or self._scan.depth_units_m is not None:
+            device = self.metadata.setdefault("device", {})
+            device.update(self._scan.device)
+            if self._scan.depth_units_m is not None:
+                device["depth_units"] = f"{self._scan.depth_units_m:.9g}"
+        self.recovery: Recovery | None = rec.recovery
+
+    def _geometry(self, sdk: bool) -> None:
+        """Frame names, intrinsics, extrinsics and the IMU rotation; decodes the first images so a bad
+        encoding fails on open, naming the file and the topic."""
+        s, label = self.streams, str(self.path)
+        first_depth = self._scan.first[s.depth]
+        first_color = self._scan.first.get(s.color) if s.color else None
+        images.depth_metres(first_depth, f"{label}: {s.depth}", self.depth_units_m)
+        self.depth_frame = (rs.stream_frame(s.depth) if sdk else None) or str(first_depth.header.frame_id)
+        self.color_frame = self.depth_frame
+        self.color_intrinsics: CameraIntrinsics | None = None
+        if first_color is not None and s.color:
+            images.color_rgb(first_color, f"{label}: {s.color}")
+            self.color_frame = (rs.stream_frame(s.color) if sdk else None) or str(first_color.header.frame_id)
+            self.color_intrinsics = self._intrinsics(s.color_info, s.color)
+        self.aligned = self.color_intrinsics is None or "aligned" in s.depth or self.depth_frame == self.color_frame
+        fallback = self.color_intrinsics if self.aligned else None
+        self.depth_intrinsics = self._intrinsics(s.depth_info, s.depth, fallback)
+        stamp0 = self._scan.stamps[s.depth][0]
+        ext = RigidTransform.identity()
+        if not self.aligned:
+            found = self._scan.tf.lookup(self.color_frame, self.depth_frame, stamp0)
+            if found is None:
+                raise InputError(
+                    f"{label}: no depth-to-color extrinsics ({self.depth_frame} -> {self.color_frame}) in /tf_static"
+                )
+            ext = found
+        self.depth_to_color = ext
+        self._imu = self._imu_in_color(stamp0, sdk)
+
+    def _intrinsics(
+        self, info_topic: str | None, image_topic: str, fallback: CameraIntrinsics | None = None
+    ) -> CameraIntrinsics:
+        if info_topic and info_topic in self._scan.first:
+            return m.intrinsics_from_camera_info(self._scan.first[info_topic])
+        if fallback is not None:
+            return fallback
+        raise InputError(f"{self.path}: no sensor_msgs/CameraInfo found for {image_topic}")
+
+    def _imu_in_color(self, stamp_ns: int, sdk: bool) -> list[ImuSample] | None:
+        """The IMU samples rotated into the color optical frame (accel and gyro combined where recorded
+        apart); None when the recording has IMU data but no transform to the color frame."""
+        s, rotated = self.streams, {}
+        for topic, (frame, samples) in self._scan.imu.items():
+            t = self._scan.tf.lookup(self.color_frame, (rs.motion_frame(topic) if sdk else None) or frame, stamp_ns)
+            if t is None:
+                return None
+            r = t.rotation
+            rotated[topic] = [ImuSample(x.stamp_ns, r @ x.linear_acceleration, r @ x.angular_velocity) for x in samples]
+        if s.imu:
+            return rotated.get(s.imu, [])
+        if s.accel and s.gyro:
+            return combine_accel_gyro(rotated.get(s.accel, []), rotated.get(s.gyro, []))
+        return []
+
+    def _pair(self, max_pair_dt_s: float | None) -> None:
+        """Pair depth with color frames and match the per-frame ground truth to them."""
+        s = self.streams
+        depth_ns = np.asarray(self._scan.stamps[s.depth], np.int64)
+        color_ns = np.asarray(self._scan.stamps[s.color] if self.color_intrinsics and s.color else [], np.int64)
+        max_dt = pair_tolerance_ns(depth_ns, color_ns, max_pair_dt_s)
+        self._color_for = pair_nearest(depth_ns, color_ns, max_dt)
+        paired = self._color_for >= 0
+        dts = np.abs(depth_ns[paired] - color_ns[self._color_for[paired]])
+        self.pairing = Pairing(
+            pairs=int(paired.sum()),
+            depth_without_color=int((~paired).sum()),
+            color_unused=len(color_ns) - int(paired.sum()),
+            max_dt_ns=max_dt,
+            mean_abs_dt_ns=float(dts.mean()) if dts.size else 0.0,
+        )
+        # ground truth is aligned to color and carries its stamp (or the depth stamp without color)
+        self._gt_for: dict[int, tuple[int, int]] = {}
+        if s.gt_class and s.gt_instance:
+            cls = {t: i for i, t in enumerate(self._scan.stamps[s.gt_class])}
+            inst = {t: i for i, t in enumerate(self._scan.stamps[s.gt_instance])}
+            for i, j in enumerate(self._color_for):
+                key = int(color_ns[j]) if j >= 0 else int(depth_ns[i])
+                if key in cls and key in inst:
+                    self._gt_for[i] = (cls[key], inst[key])
+
+    # Public API ---------------------------------------------------------------------------------
+
+    @property
+    def recovered(self) -> str | None:
+        """A note on how much of a truncated recording was recovered (None for a complete one)."""
+        if self.recovery is None:
+            return None
+        return f"{self.recovery.note()}; {len(self)} frames"
+
+    @property
+    def has_poses(self) -> bool:
+        """True when /tf connects the ``map`` frame to the camera."""
+        return names.MAP_FRAME in self._scan.tf.frames
+
+    def __len__(self) -> int:
+        return len(self._scan.stamps[self.streams.depth])
+
+    def frames(self) -> Iterator[Frame]:
+        """The frames in depth order, pixels decoded as they stream from the file."""
+        s = self.streams
+        wanted: dict[str | None, dict[int, int]] = {
+            s.depth: {i: i for i in range(len(self))},
+            s.color: {int(j): i for i, j in enumerate(self._color_for) if j >= 0},
+            s.gt_class: {c: i for i, (c, _) in self._gt_for.items()},
+            s.gt_instance: {n: i for i, (_, n) in self._gt_for.items()},
+        }
+        wants = {t: w for t, w in wanted.items() if t}
+        seen = dict.fromkeys(wants, 0)
+        parts: dict[int, dict[str, np.ndarray]] = {}
+        imu_ns = np.array([x.stamp_ns for x in self._imu or []], np.int64)
+        next_i = 0
+        for raw in self.recording.messages(set(wants)):
+            i = wants[raw.topic].get(seen[raw.topic])
+            seen[raw.topic] += 1
+            if i is None:
+                continue
+            parts.setdefault(i, {})[raw.topic] = self._pixels(raw)
+            while next_i < len(self) and self._complete(next_i, parts.get(next_i, {})):
+                yield self._frame(next_i, parts.pop(next_i), imu_ns)
+                next_i += 1
+
+    def _complete(self, i: int, got: dict[str, np.ndarray]) -> bool:
+        s = self.streams
+        needed = [s.depth]
+        if self._color_for[i] >= 0:
+            needed.append(s.color)
+        if i in self._gt_for:
+            needed += [s.gt_class, s.gt_instance]
+        return all(t in got for t in needed)
+
+    def _pixels(self, raw: RawMessage) -> np.ndarray:
+        s, label = self.streams, f"{self.path}: {raw.topic}"
+        msg = self.recording.decode(raw)
+        if raw.topic == s.depth:
+            return images.depth_metres(msg, label, self.depth_units_m)
+        if raw.topic == s.color:
+            return images.color_rgb(msg, label)
+        return m.image_array(msg, label)
+
+    def _frame(self, i: int, got: dict[str, np.ndarray], imu_ns: np.ndarray) -> Frame:
+        s = self.streams
+        stamps = self._scan.stamps[s.depth]
+        gt = None
+        if i in self._gt_for and s.gt_class and s.gt_instance:
+            gt = FrameGroundTruth(got[s.gt_class].astype(np.uint8), got[s.gt_instance].astype(np.uint16))
+        return Frame(
+            index=i,
+            stamp_ns=stamps[i],
+            depth=got[s.depth],
+            depth_intrinsics=self.depth_intrinsics,
+            color=got.get(s.color) if s.color else None,
+            color_intrinsics=self.color_intrinsics or self.depth_intrinsics,
+            depth_to_color=self.depth_to_color,
+            aligned=self.aligned,
+            pose=self._scan.tf.lookup(names.MAP_FRAME, self.color_frame, stamps[i]) if self.has_poses else None,
+            imu=self._imu_between(stamps[i - 1] if i > 0 else None, stamps[i], imu_ns),
+            ground_truth=gt,
+        )
+
+    def _imu_between(self, after_ns: int | None, until_ns: int, imu_ns: np.ndarray) -> list[ImuSample]:
+        """IMU samples in (after, until], rotated into the color optical frame."""
+        lo = 0 if after_ns is None else int(np.searchsorted(imu_ns, after_ns, side="right"))
+        hi = int(np.searchsorted(imu_ns, until_ns, side="right"))
+        return (self._imu or [])[lo:hi]
+
+    def summary(self) -> dict[str, Any]:
+        """Everything `semcli info` shows, as JSON-ready values."""
+        rec, s, scan = self.recording, self.streams, self._scan
+        poses = sum(scan.tf.lookup(names.MAP_FRAME, self.color_frame, t) is not None for t in scan.stamps[s.depth])
+        imu = self._imu or []
+        imu_span_s = (imu[-1].stamp_ns - imu[0].stamp_ns) / 1e9 if len(imu) > 1 else 0.0
+        grid = self.ground_truth_grid
+        depth = self._stream_summary(s.depth, self.depth_intrinsics, self.depth_frame)
+        return {
+            "file": str(self.path),
+            "format": rec.format,
+            "size_bytes": _size(self.path),
+            "start_ns": rec.start_ns,
+            "end_ns": rec.end_ns,
+            "duration_s": (rec.end_ns - rec.start_ns) / 1e9,
+            "topics": [{"topic": t.topic, "type": t.msgtype, "count": t.count} for _, t in sorted(rec.topics.items())],
+            "frames": len(self),
+            "pairing": asdict(self.pairing),
+            "depth": {**depth, "units_m": self.depth_units_m},
+            "color": self._stream_summary(s.color, self.color_intrinsics, self.color_frame)
+            if s.color and self.color_intrinsics
+            else None,
+            "aligned": self.aligned,
+            "depth_to_color": {
+                "rotation": self.depth_to_color.rotation.tolist(),
+                "translation": self.depth_to_color.translation.tolist(),
+            },
+            "poses": {"present": poses > 0, "frames_with_pose": int(poses)},
+            "imu": {
+                "topic": s.imu or f"{s.accel} + {s.gyro}",
+                "samples": len(imu),
+                "recorded": sum(len(samples) for _, samples in scan.imu.values()),
+                "rate_hz": (len(imu) - 1) / imu_span_s if imu_span_s > 0 else 0.0,
+                "in_color_frame": self._imu is not None,
+            }
+            if scan.imu
+            else None,
+            "ground_truth": {
+                "frames": len(self._gt_for),
+                "grid": None
+                if grid is None
+                else {
+                    "rows": int(grid.height.shape[0]),
+                    "cols": int(grid.height.shape[1]),
+                    "resolution": grid.resolution,
+                    "origin_xy": list(grid.origin_xy),
+                },
+            },
+            "metadata": self.metadata,
+            "stray_bytes_trimmed": rec.trimmed_messages,
+            "recovered": self.recovered,
+        }
+
+    def _stream_summary(self, topic: str, k: CameraIntrinsics, frame: str) -> dict[str, Any]:
+        msg = self._scan.first[topic]
+        w, h = images.image_size(msg, f"{self.path}: {topic}")
+        return {
+            "topic": topic,
+            "encoding": str(msg.format) if images.is_compressed(msg) else str(msg.encoding),
+            "width": w,
+            "height": h,
+            "frame_id": frame,
+            "messages": len(self._scan.stamps[topic]),
+            "intrinsics": {**asdict(k), "distortion": list(k.distortion)},
+        }
+
+    def close(self) -> None:
+        """Release the file."""
+        self.recording.close()
+
+    def __enter__(self) -> Source:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+
+def combine_accel_gyro(accel: list[ImuSample], gyro: list[ImuSample]) -> list[ImuSample]:
+    """One sample per accelerometer reading, with the angular rate linearly interpolated from the gyro
+    (held at its ends), as realsense-ros' ``unite_imu_method: linear_interpolation`` does."""
+    if not accel or not gyro:
+        return []
+    g_ns = np.array([g.stamp_ns for g in gyro], np.float64)
+    w = np.array([g.angular_velocity for g in gyro], float)
+    out = []
+    for a in accel:
+        rate = np.array([np.interp(float(a.stamp_ns), g_ns, w[:, k]) for k in range(3)])
+        out.append(ImuSample(a.stamp_ns, a.linear_acceleration, rate))
+    return out
+
+
+def pair_tolerance_ns(depth_ns: np.ndarray, color_ns: np.ndarray, max_pair_dt_s: float | None) -> int:
+    """The pairing tolerance: the given one, else one frame period (median) of the depth or color stream."""
+    if max_pair_dt_s is not None:
+        return int(max_pair_dt_s * 1e9)
+    for ns in (depth_ns, color_ns):
+        if len(ns) > 1:
+            return int(np.median(np.diff(np.sort(ns))))
+    return FALLBACK_PAIR_DT_NS
+
+
+def _size(path: Path) -> int:
+    if path.is_dir():
+        return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+    return path.stat().st_size
+
+
+def open_source(
+    path: str | Path, topics: TopicOverrides | None = None, *, max_pair_dt_s: float | None = None
+) -> Source:
+    """Open a recording for the pipeline (see :class:`Source`); bad input raises a one-line InputError."""
+    return Source(Path(path), topics, max_pair_dt_s=max_pair_dt_s)

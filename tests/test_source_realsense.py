@@ -1,0 +1,212 @@
+"""RealSense SDK recordings: the real librealsense .bag (checked against pyrealsense2's own playback of the
+same file), a .db3 recorded in the test by pyrealsense2 from an emulated camera, and the "4 stray bytes
+per image" quirk of librealsense's ROS 1 writer."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rosbags.highlevel import AnyReader
+from source_fixtures import Written, write_ros1, write_session
+
+from semcli.pipeline.source import open_source
+from semcli.session import messages as m
+
+rs = pytest.importorskip("pyrealsense2")
+
+
+def _playback(path: Path) -> tuple[dict[str, object], dict[float, np.ndarray]]:
+    """pyrealsense2's view of a recording: stream intrinsics, depth->color extrinsics, depth scale, and the
+    pixels of every frame it plays back, keyed by timestamp (ms)."""
+    cfg = rs.config()
+    cfg.enable_device_from_file(str(path), repeat_playback=False)
+    pipe = rs.pipeline()
+    profile = pipe.start(cfg)
+    profile.get_device().as_playback().set_real_time(False)
+    streams = {s.stream_type(): s.as_video_stream_profile() for s in profile.get_streams()}
+    depth, color = streams[rs.stream.depth], streams[rs.stream.color]
+    ext = depth.get_extrinsics_to(color)
+    ref = {
+        "depth": depth.get_intrinsics(),
+        "color": color.get_intrinsics(),
+        "rotation": np.array(ext.rotation).reshape(3, 3).T,  # rs2_extrinsics.rotation is column-major
+        "translation": np.array(ext.translation),
+        "depth_scale": profile.get_device().first_depth_sensor().get_depth_scale(),
+    }
+    pixels: dict[float, np.ndarray] = {}
+    try:
+        while True:
+            for f in pipe.wait_for_frames(1000):
+                pixels[round(f.get_timestamp(), 3)] = np.asanyarray(f.get_data()).copy()
+    except RuntimeError:  # end of the file
+        pass
+    finally:
+        pipe.stop()
+    return ref, pixels
+
+
+def _assert_intrinsics(k, ref) -> None:
+    assert (k.width, k.height) == (ref.width, ref.height)
+    assert (k.fx, k.fy, k.cx, k.cy) == pytest.approx((ref.fx, ref.fy, ref.ppx, ref.ppy), abs=1e-4)
+    assert k.distortion == pytest.approx(tuple(ref.coeffs))
+
+
+def test_real_bag_frames_and_intrinsics(realsense_bag: Path) -> None:
+    ref, pixels = _playback(realsense_bag)
+    with open_source(realsense_bag) as src:
+        s = src.summary()
+        assert s["depth"]["messages"] == 2 and s["color"]["messages"] == 1
+        assert (s["depth"]["width"], s["depth"]["height"]) == (640, 480) == (s["color"]["width"], s["color"]["height"])
+        assert src.depth_units_m == pytest.approx(ref["depth_scale"])
+        frames = list(src.frames())
+    assert len(frames) == 2 and [f.color is not None for f in frames].count(True) == 1
+    for f in frames:
+        _assert_intrinsics(f.depth_intrinsics, ref["depth"])
+        _assert_intrinsics(f.color_intrinsics, ref["color"])
+        assert not f.aligned and f.pose is None and f.imu == []
+        np.testing.assert_allclose(f.depth_to_color.rotation, ref["rotation"], atol=1e-6)
+        np.testing.assert_allclose(f.depth_to_color.translation, ref["translation"], atol=1e-6)
+        assert f.depth.shape == (480, 640) and f.depth.dtype == np.float32
+    # the pixels pyrealsense2 plays back for the same timestamps
+    compared = 0
+    for f in frames:
+        z16 = pixels.get(round(f.stamp_ns / 1e6, 3))
+        if z16 is not None:
+            np.testing.assert_array_equal(np.rint(f.depth / ref["depth_scale"]).astype(np.uint16), z16)
+            compared += 1
+    color_ms = [t for t, p in pixels.items() if p.ndim == 3]
+    assert compared >= 1 and len(color_ms) == 1
+    np.testing.assert_array_equal(frames[0].color, pixels[color_ms[0]])
+
+
+W, H = 64, 48
+
+
+def rot(axis: int, a: float) -> np.ndarray:
+    r = np.eye(3)
+    i, j = [k for k in range(3) if k != axis]
+    r[i, i], r[i, j], r[j, i], r[j, j] = np.cos(a), -np.sin(a), np.sin(a), np.cos(a)
+    return r
+
+
+def _extrinsics(r: np.ndarray, t: list[float]):
+    ext = rs.extrinsics()
+    ext.rotation, ext.translation = list(r.T.reshape(-1)), t  # column-major
+    return ext
+
+
+def _intrinsics(fx: float, fy: float, cx: float, cy: float):
+    k = rs.intrinsics()
+    k.width, k.height, k.fx, k.fy, k.ppx, k.ppy = W, H, fx, fy, cx, cy
+    k.model, k.coeffs = rs.distortion.brown_conrady, [0.0] * 5
+    return k
+
+
+def _video(kind, uid: int, fmt, bpp: int, k):
+    v = rs.video_stream()
+    v.type, v.index, v.uid, v.width, v.height, v.fps, v.bpp, v.fmt, v.intrinsics = kind, 0, uid, W, H, 30, bpp, fmt, k
+    return v
+
+
+def _motion(kind, uid: int):
+    mi = rs.motion_device_intrinsic()
+    mi.data, mi.noise_variances, mi.bias_variances = [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0]], [0] * 3, [0] * 3
+    v = rs.motion_stream()
+    v.type, v.index, v.uid, v.fps, v.fmt, v.intrinsics = kind, 0, uid, 200, rs.format.motion_xyz32f, mi
+    return v
+
+
+DEPTH_TO_COLOR = (rot(2, 0.3), [0.05, 0.01, 0.0])
+DEPTH_TO_IMU = (rot(0, 0.2), [-0.01, 0.0, 0.02])
+
+
+def _record_db3(path: Path, n: int) -> dict[str, object]:
+    """Record n depth + color frames and an accel and a gyro sample per frame from a pyrealsense2
+    software_device (an emulated D455-like camera) to a .db3, as SDK >= 2.58 writes them."""
+    dev = rs.software_device()
+    depth_s, color_s, motion_s = dev.add_sensor("Depth"), dev.add_sensor("Color"), dev.add_sensor("Motion")
+    dk, ck = _intrinsics(50.0, 51.0, 31.5, 23.5), _intrinsics(60.0, 61.0, 32.0, 24.0)
+    dp = depth_s.add_video_stream(_video(rs.stream.depth, 0, rs.format.z16, 2, dk))
+    cp = color_s.add_video_stream(_video(rs.stream.color, 1, rs.format.rgb8, 3, ck))
+    ap, gp = (
+        motion_s.add_motion_stream(_motion(rs.stream.accel, 2)),
+        motion_s.add_motion_stream(_motion(rs.stream.gyro, 3)),
+    )
+    depth_s.add_read_only_option(rs.option.depth_units, 0.001)
+    dp.register_extrinsics_to(cp, _extrinsics(*DEPTH_TO_COLOR))
+    for p in (ap, gp):
+        dp.register_extrinsics_to(p, _extrinsics(*DEPTH_TO_IMU))
+    recorder = rs.recorder(str(path), dev)
+    queue = rs.frame_queue(50)
+    for sensor, profiles in ((depth_s, dp), (color_s, cp), (motion_s, [ap, gp])):
+        sensor.open(profiles)
+        sensor.start(queue)
+    rng = np.random.default_rng(7)
+    pushed: dict[str, list[np.ndarray]] = {"depth": [], "color": [], "accel": [], "gyro": []}
+    for i in range(n):
+        stamp = 1000.0 + 33.0 * i
+        for sensor, prof, img, bpp in (
+            (depth_s, dp, rng.integers(0, 6000, (H, W), dtype=np.uint16), 2),
+            (color_s, cp, rng.integers(0, 256, (H, W, 3), dtype=np.uint8), 3),
+        ):
+            f = rs.software_video_frame()
+            f.pixels, f.bpp, f.stride, f.timestamp = img, bpp, W * bpp, stamp
+            f.domain, f.frame_number, f.profile = rs.timestamp_domain.hardware_clock, i, prof.as_video_stream_profile()
+            sensor.on_video_frame(f)
+            pushed["depth" if bpp == 2 else "color"].append(img)
+        for name, prof, value in (("accel", ap, [0.1, -9.8, 0.3 + i]), ("gyro", gp, [0.01, 0.02, 0.5 * i])):
+            f, v = rs.software_motion_frame(), rs.vector()
+            v.x, v.y, v.z = value
+            f.data, f.timestamp, f.domain = v, stamp, rs.timestamp_domain.hardware_clock
+            f.frame_number, f.profile = i, prof.as_motion_stream_profile()
+            motion_s.on_motion_frame(f)
+            pushed[name].append(np.array(value, np.float32).astype(float))
+        time.sleep(0.03)
+    for sensor in (depth_s, color_s, motion_s):
+        sensor.stop()
+        sensor.close()
+    del recorder
+    return {"pushed": pushed, "depth_k": dk, "color_k": ck}
+
+
+def test_realsense_db3_from_emulated_camera(tmp_path: Path) -> None:
+    path = tmp_path / "rec.db3"
+    expected = _record_db3(path, n=3)
+    pushed = expected["pushed"]
+    with open_source(path) as src:
+        assert src.recording.format == "rosbag2 (sqlite3)"
+        assert src.streams.imu is None and "Accel_0" in src.streams.accel and "Gyro_0" in src.streams.gyro
+        frames = list(src.frames())
+    assert len(frames) == 3 and src.pairing.pairs == 3
+    for i, f in enumerate(frames):
+        np.testing.assert_array_equal(np.rint(f.depth * 1000).astype(np.uint16), pushed["depth"][i])
+        np.testing.assert_array_equal(f.color, pushed["color"][i])
+        _assert_intrinsics(f.depth_intrinsics, expected["depth_k"])
+        _assert_intrinsics(f.color_intrinsics, expected["color_k"])
+        np.testing.assert_allclose(f.depth_to_color.rotation, DEPTH_TO_COLOR[0], atol=1e-6)
+        np.testing.assert_allclose(f.depth_to_color.translation, DEPTH_TO_COLOR[1], atol=1e-6)
+    # librealsense 2.59 records no extrinsics for the motion streams here (pyrealsense2's own playback of the
+    # file cannot give depth -> accel either), so the IMU cannot be expressed in the color frame: none is given
+    assert all(f.imu == [] for f in frames)
+    imu = src.summary()["imu"]
+    assert imu["recorded"] == 6 and imu["in_color_frame"] is False and imu["samples"] == 0
+
+
+def test_stray_trailing_bytes_are_dropped(tmp_path: Path) -> None:
+    w: Written = write_session(tmp_path / "s.mcap", n=2)
+    bag = tmp_path / "stray.bag"
+    write_ros1(bag, w, stray_bytes=b"\x01\x02\x03\x04")
+    with AnyReader([bag]) as reader:  # the quirk is real: a strict deserialiser refuses these messages
+        conn = next(c for c in reader.connections if c.msgtype == m.IMAGE)
+        raw = next(reader.messages(connections=[conn]))[2]
+        with pytest.raises(Exception, match="size mismatch"):
+            reader.deserialize(raw, conn.msgtype)
+    with open_source(bag) as src:
+        frames = list(src.frames())
+        assert src.recording.trimmed_messages > 0
+    for f, rgb, mm in zip(frames, w.color, w.depth_mm, strict=True):
+        np.testing.assert_array_equal(f.color, rgb)
+        np.testing.assert_array_equal(np.rint(f.depth * 1000).astype(np.uint16), mm)
