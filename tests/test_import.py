@@ -4,6 +4,7 @@ recording written by rosbags alone holds."""
 
 from __future__ import annotations
 
+from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
@@ -16,7 +17,7 @@ from rosbags.rosbag2 import Writer as Ros2Writer
 from rosbags.typesys import Stores, get_typestore
 from test_record import H, W, read_mcap, stamp
 
-from semcli.camera.emulated import pattern_frame, pattern_script, write_sdk_recording
+from semcli.camera.emulated import MotionReading, pattern_frame, pattern_script, write_sdk_recording
 from semcli.commands.record import command
 from semcli.errors import InputError
 from semcli.session import messages as m
@@ -63,7 +64,7 @@ def assert_intrinsics(info: Any, i: Any) -> None:
 def test_import_of_the_real_sdk_bag(realsense_bag, tmp_path, capsys):
     out = tmp_path / "bag.mcap"
     command(out=out, from_file=realsense_bag)
-    assert "1 pairs; dropped 1 depth without color, 0 unused color" in capsys.readouterr().err
+    assert "1 pairs by header stamp; dropped 1 depth without color, 0 unused color" in capsys.readouterr().err
     profiles, ext, frames = playback(realsense_bag)
     colors = [f for f in frames if f[0] == "color"]
     depths = [f for f in frames if f[0] == "depth"]
@@ -84,24 +85,54 @@ def test_import_of_the_real_sdk_bag(realsense_bag, tmp_path, capsys):
     assert "import" in meta
 
 
+def ms_to_ns(ms: float) -> int:
+    """A device timestamp (ms, a double) in ns, exactly."""
+    return int(Fraction(ms) * 1_000_000)
+
+
+def united_imu(script: list[Any]) -> tuple[list[int], np.ndarray, np.ndarray]:
+    """What realsense-ros' linear_interpolation makes of the pushed readings: per gyro reading (stamp in ns),
+    the accel linearly interpolated to it (held beyond the ends); values as float32, as librealsense keeps them."""
+    motion = [x for x in script if isinstance(x, MotionReading)]
+    accel = [x for x in motion if x.stream == "accel"]
+    gyro = [x for x in motion if x.stream == "gyro"]
+    a_ms = np.array([x.timestamp_ms for x in accel])
+    a_xyz = np.array([x.xyz for x in accel], np.float32).astype(float)
+    g_ms = np.array([x.timestamp_ms for x in gyro])
+    interp = np.stack([np.interp(g_ms, a_ms, a_xyz[:, k]) for k in range(3)], axis=1)
+    return [ms_to_ns(t) for t in g_ms], interp, np.array([x.xyz for x in gyro], np.float32).astype(float)
+
+
 @pytest.mark.parametrize("compressed", [True, False], ids=["compressed", "raw"])
-def test_import_of_a_db3_recorded_from_the_emulated_camera(tmp_path, compressed):
-    """SDK 2.59 records .db3 (rosbag2 sqlite); with compression it stores PNG color and compressedDepth PNG."""
+def test_import_of_a_db3_recorded_from_the_emulated_camera(tmp_path, capsys, compressed):
+    """SDK 2.59 records .db3 (rosbag2 sqlite; with compression PNG color and compressedDepth PNG), with relative
+    arrival-time header stamps: pushed unpaced, depth and color pair by frame number, and the separate accel
+    and gyro topics become united IMU samples on the device clock."""
     n = 5
     src = tmp_path / "emulated.db3"
-    write_sdk_recording(
-        src, pattern_script(W, H, 30, frames=n), compressed=compressed, width=W, height=H, realtime=True
-    )
+    script = list(pattern_script(W, H, 30, frames=n))
+    write_sdk_recording(src, script, compressed=compressed, width=W, height=H, realtime=False)
     out = tmp_path / "db3.mcap"
     command(out=out, from_file=src)
-    msgs, _ = read_mcap(out)
+    assert f"{n} pairs by frame number; dropped 0 depth without color, 0 unused color" in capsys.readouterr().err
+    msgs, meta = read_mcap(out)
     colors, depths = msgs["/camera/color/image_raw"], msgs["/camera/depth/image_rect_raw"]
     assert len(colors) == len(depths) == n
+    videos = [x for x in script if not isinstance(x, MotionReading)]
     for i, (c, d) in enumerate(zip(colors, depths, strict=True)):
         depth, color = pattern_frame(i, W, H)
         np.testing.assert_array_equal(np.frombuffer(bytes(c.data), np.uint8).reshape(H, W, 3), color)
         np.testing.assert_array_equal(np.frombuffer(bytes(d.data), "<u2").reshape(H, W), depth)
-        assert stamp(c) == stamp(d)
+        assert stamp(c) == stamp(d) == ms_to_ns(videos[i].timestamp_ms)  # the device clock
+    imu = sorted(msgs["/camera/imu"], key=stamp)
+    stamps, accel, rate = united_imu(script)
+    assert [stamp(x) for x in imu] == stamps and len(stamps) > 30
+    # COLOR_FROM_DEPTH has no rotation and librealsense gives motion data in depth axes: the color frame = as pushed
+    got_a = [[x.linear_acceleration.x, x.linear_acceleration.y, x.linear_acceleration.z] for x in imu]
+    got_w = [[x.angular_velocity.x, x.angular_velocity.y, x.angular_velocity.z] for x in imu]
+    np.testing.assert_allclose(got_a, accel, atol=1e-9)
+    np.testing.assert_allclose(got_w, rate, atol=1e-9)
+    assert "no motion extrinsics" in meta["import"]["imu_extrinsics"]
     profiles, _, _ = playback(src)
     assert_intrinsics(msgs["/camera/color/camera_info"][0], profiles["color"])
     assert_intrinsics(msgs["/camera/depth/camera_info"][0], profiles["depth"])
@@ -184,7 +215,7 @@ def test_import_of_realsense_ros_recordings(tmp_path, capsys, kind):
     realsense_ros_recording(src, kind, pairs, k)
     out = tmp_path / "ros.mcap"
     command(out=out, from_file=src)
-    assert "3 pairs; dropped 1 depth without color" in capsys.readouterr().err
+    assert "3 pairs by header stamp; dropped 1 depth without color" in capsys.readouterr().err
     msgs, _ = read_mcap(out)
     colors, depths = msgs["/camera/color/image_raw"], msgs["/camera/aligned_depth_to_color/image_raw"]
     assert [stamp(c) for c in colors] == [stamp(d) for d in depths] == [p[0] for p in pairs]

@@ -26,9 +26,10 @@ from source_fixtures import (
     write_session,
 )
 
+from semcli.camera.imu import unite_accel_gyro
 from semcli.errors import InputError
 from semcli.pipeline.frame import ImuSample
-from semcli.pipeline.source import TopicOverrides, combine_accel_gyro, open_source, pair_nearest
+from semcli.pipeline.source import TopicOverrides, open_source, pair_frames, pair_nearest
 from semcli.session import topics
 from semcli.session.messages import (
     IMAGE,
@@ -163,14 +164,21 @@ def test_separate_accel_and_gyro_topics_are_combined(session: tuple[Path, Writte
     assert_frames_match(tmp_path / "bag", w)
 
 
-def test_combine_accel_gyro_interpolates_the_rate() -> None:
+def test_recorded_accel_and_gyro_unite_like_the_recorder() -> None:
+    """One sample per gyro reading (realsense-ros linear_interpolation), accel interpolated, ends held;
+    readings may come in any order."""
     zero = np.zeros(3)
-    gyro = [ImuSample(100, zero, np.array([0.0, 1.0, 2.0])), ImuSample(200, zero, np.array([1.0, 3.0, -2.0]))]
-    accel = [ImuSample(t, np.array([t, 0.0, 9.8]), zero) for t in (50, 125, 200, 260)]
-    out = combine_accel_gyro(accel, gyro)
-    assert [s.stamp_ns for s in out] == [50, 125, 200, 260]
-    np.testing.assert_allclose([s.angular_velocity for s in out], [[0, 1, 2], [0.25, 1.5, 1], [1, 3, -2], [1, 3, -2]])
-    np.testing.assert_array_equal(out[1].linear_acceleration, [125.0, 0.0, 9.8])
+    rates = {20: [0.0, 1.0, 2.0], 100: [1.0, 3.0, -2.0], 200: [4.0, 5.0, 6.0], 300: [7.0, 8.0, 9.0]}
+    gyro = [ImuSample(t, zero, np.array(w)) for t, w in rates.items()]
+    accel = [ImuSample(t, np.array([2.0 * t, 1.0, 9.8]), zero) for t in (260, 50, 125, 200)]
+    out = unite_accel_gyro(accel, gyro[::-1])
+    assert [s.stamp_ns for s in out] == [20, 100, 200, 300]
+    np.testing.assert_allclose([s.angular_velocity for s in out], list(rates.values()))
+    # x = 2t between accel readings; held at 50 before the first and at 260 after the last one
+    np.testing.assert_allclose(
+        [s.linear_acceleration for s in out], [[100, 1, 9.8], [200, 1, 9.8], [400, 1, 9.8], [520, 1, 9.8]]
+    )
+    assert unite_accel_gyro([], gyro) == []
 
 
 def test_unaligned_depth_with_extrinsics_and_png_color(tmp_path: Path) -> None:
@@ -203,6 +211,27 @@ def test_topic_override_is_used(session: tuple[Path, Written]) -> None:
     # mono8 class ids are no depth image: the override is honoured, and the encoding refused naming the topic
     with pytest.raises(InputError, match=r"s\.mcap: /ground_truth/class_image: unsupported depth encoding 'mono8'"):
         open_source(session[0], TopicOverrides(depth=topics.GT_CLASS_IMAGE))
+
+
+def test_pair_by_frame_number_only_where_the_counters_agree_in_time() -> None:
+    period = 33_000_000
+    # bunched arrival stamps (as .db3 headers): nearest-stamp pairing gives color 1 to depth 2 and loses depth 1
+    depth = np.array([0, 33, 40, 99]) * 1_000_000
+    color = depth + 5_000_000 * np.array([1, 1, 1, 0])
+    numbers = np.array([10, 11, 12, 13])
+    np.testing.assert_array_equal(pair_nearest(depth, color, period), [0, -1, 1, 3])
+    got, method = pair_frames(depth, color, period, (numbers, numbers))
+    np.testing.assert_array_equal(got, [0, 1, 2, 3])
+    assert method == "frame number"
+    # counters one frame apart (separate sensors): equal numbers are a frame apart in time, stamps decide
+    even = np.arange(4) * period
+    got, method = pair_frames(even, even, period, (numbers, numbers + 1), "device timestamp")
+    np.testing.assert_array_equal(got, [0, 1, 2, 3])
+    assert method == "device timestamp"
+    # no common number (as in the real SDK bag: depth 169, 170 and color 162)
+    got, method = pair_frames(even[:2], even[:1] + 5, period, (np.array([169, 170]), np.array([162])))
+    np.testing.assert_array_equal(got, [0, -1])
+    assert method == "header stamp"
 
 
 def test_pair_nearest_analytic() -> None:

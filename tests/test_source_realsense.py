@@ -4,14 +4,20 @@ per image" quirk of librealsense's ROS 1 writer."""
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
-from source_fixtures import Written, write_ros1, write_session
+from rosbags.rosbag1 import Writer as Ros1Writer
+from rosbags.typesys import Stores, get_typestore
+from source_fixtures import COLOR_K, DEPTH_K, Written, write_ros1, write_session
+from typer.testing import CliRunner
 
+from semcli.cli import app
+from semcli.pipeline.frame import ImuSample, RigidTransform
 from semcli.pipeline.source import open_source
 from semcli.session import messages as m
 
@@ -120,6 +126,7 @@ def _motion(kind, uid: int):
 
 
 DEPTH_TO_COLOR = (rot(2, 0.3), [0.05, 0.01, 0.0])
+TRANSFORM = "geometry_msgs/msg/Transform"
 DEPTH_TO_IMU = (rot(0, 0.2), [-0.01, 0.0, 0.02])
 
 
@@ -188,11 +195,83 @@ def test_realsense_db3_from_emulated_camera(tmp_path: Path) -> None:
         _assert_intrinsics(f.color_intrinsics, expected["color_k"])
         np.testing.assert_allclose(f.depth_to_color.rotation, DEPTH_TO_COLOR[0], atol=1e-6)
         np.testing.assert_allclose(f.depth_to_color.translation, DEPTH_TO_COLOR[1], atol=1e-6)
-    # librealsense 2.59 records no extrinsics for the motion streams here (pyrealsense2's own playback of the
-    # file cannot give depth -> accel either), so the IMU cannot be expressed in the color frame: none is given
-    assert all(f.imu == [] for f in frames)
-    imu = src.summary()["imu"]
-    assert imu["recorded"] == 6 and imu["in_color_frame"] is False and imu["samples"] == 0
+    assert src.pairing.method == "frame number" and src.summary()["clock"] == "device timestamp"
+    assert [f.stamp_ns for f in frames] == [(1000 + 33 * i) * 1_000_000 for i in range(3)]  # device clock, ms
+    # librealsense 2.59 records no extrinsics for the motion streams (pyrealsense2's own playback of the file
+    # cannot give depth -> accel either); librealsense reports motion data in the depth sensor's axes, so the
+    # samples reach the color frame through the depth -> color rotation, and the summary says so
+    r = DEPTH_TO_COLOR[0]
+    for i, f in enumerate(frames):  # one gyro reading per frame, at the stamp of an accel reading
+        assert [s.stamp_ns for s in f.imu] == [f.stamp_ns]
+        np.testing.assert_allclose(f.imu[0].linear_acceleration, r @ pushed["accel"][i], atol=1e-9)
+        np.testing.assert_allclose(f.imu[0].angular_velocity, r @ pushed["gyro"][i], atol=1e-9)
+    # `semcli info` reports the united samples, their rate (3 samples over 66 ms) and the assumption
+    result = CliRunner().invoke(app, ["info", str(path), "--json"])
+    assert result.exit_code == 0, result.output
+    imu = json.loads(result.stdout)["imu"]
+    assert imu["recorded"] == 6 and imu["samples"] == 3 and imu["in_color_frame"] is True
+    assert imu["rate_hz"] == pytest.approx(2 / 0.066) and "no motion extrinsics" in imu["extrinsics"]
+    table = CliRunner().invoke(app, ["info", str(path)], env={"COLUMNS": "200"}).stdout
+    assert "3 samples, 30 Hz" in table and "by frame number" in table and "no motion extrinsics" in table
+
+
+def _sdk_bag(path: Path, messages: list[tuple[str, str, object, int]]) -> None:
+    """ROS 2 message objects written as a ROS 1 bag, as librealsense's rosbag v3 writer lays them out."""
+    store, noetic = m.typestore(), get_typestore(Stores.ROS1_NOETIC)
+    with Ros1Writer(path) as w:
+        conns: dict[str, object] = {}
+        for topic, typ, msg, t in messages:
+            if topic not in conns:
+                conns[topic] = w.add_connection(topic, typ, typestore=noetic)
+            w.write(conns[topic], t, bytes(store.cdr_to_ros1(store.serialize_cdr(msg, typ), typ)))
+
+
+def _transform(t: RigidTransform) -> object:
+    return m.transform_stamped_msg(0, "", "", t).transform
+
+
+def test_sdk_bag_imu_reaches_the_color_frame_through_its_motion_extrinsics(tmp_path: Path) -> None:
+    """A .bag with Accel/Gyro extrinsics (``<Type>_0/tf/0`` holds T_stream_ref, here ref = depth)."""
+    color_depth = RigidTransform(rot(2, 0.3), np.array([0.05, 0.01, 0.0]))
+    accel_depth = RigidTransform(rot(0, 0.2) @ rot(1, -0.4), np.array([-0.01, 0.0, 0.02]))
+    dev = "/device_0/sensor_"
+    ns = 1_000_000_000
+    zero = np.zeros(3)
+    accel = {5: [1.0, -9.0, 0.5], 25: [3.0, -9.4, 0.1]}  # ms -> m/s²
+    gyro = {10: [0.1, 0.2, 0.3], 20: [-0.3, 0.0, 0.6]}  # ms -> rad/s
+    depth_mm = np.arange(W * H, dtype=np.uint16).reshape(H, W)
+    rgb = np.full((H, W, 3), 7, np.uint8)
+    msgs = [
+        (f"{dev}0/Depth_0/info/camera_info", m.CAMERA_INFO, m.camera_info_msg(0, "", DEPTH_K), ns),
+        (f"{dev}1/Color_0/info/camera_info", m.CAMERA_INFO, m.camera_info_msg(0, "", COLOR_K), ns),
+        (f"{dev}0/Depth_0/tf/0", TRANSFORM, _transform(RigidTransform.identity()), ns),
+        (f"{dev}1/Color_0/tf/0", TRANSFORM, _transform(color_depth), ns),
+        (f"{dev}2/Accel_0/tf/0", TRANSFORM, _transform(accel_depth), ns),
+        (f"{dev}2/Gyro_0/tf/0", TRANSFORM, _transform(accel_depth), ns),
+    ]
+    for t, a in accel.items():
+        sample = ImuSample(t * 1_000_000, np.array(a), zero)
+        msgs.append((f"{dev}2/Accel_0/imu/data", m.IMU_MSG, m.imu_msg("", sample, 0, 0), ns + t * 1_000_000))
+    for t, w in gyro.items():
+        sample = ImuSample(t * 1_000_000, zero, np.array(w))
+        msgs.append((f"{dev}2/Gyro_0/imu/data", m.IMU_MSG, m.imu_msg("", sample, 0, 0), ns + t * 1_000_000))
+    msgs += [
+        (f"{dev}0/Depth_0/image/data", m.IMAGE, m.image_msg(30_000_000, "", depth_mm, "16UC1"), ns + 30_000_000),
+        (f"{dev}1/Color_0/image/data", m.IMAGE, m.image_msg(30_000_000, "", rgb, "rgb8"), ns + 30_000_000),
+    ]
+    path = tmp_path / "imu.bag"
+    _sdk_bag(path, sorted(msgs, key=lambda x: x[3]))
+    with open_source(path) as src:
+        (frame,) = list(src.frames())
+        imu = src.summary()["imu"]
+    np.testing.assert_allclose(frame.depth_to_color.matrix, color_depth.matrix, atol=1e-12)
+    r_color_accel = color_depth.rotation @ accel_depth.rotation.T
+    assert [s.stamp_ns for s in frame.imu] == [10_000_000, 20_000_000]  # one per gyro reading
+    for s, t in zip(frame.imu, gyro, strict=True):
+        a = np.array(accel[5]) + (t - 5) / 20 * (np.array(accel[25]) - np.array(accel[5]))  # linear in time
+        np.testing.assert_allclose(s.linear_acceleration, r_color_accel @ a, atol=1e-12)
+        np.testing.assert_allclose(s.angular_velocity, r_color_accel @ np.array(gyro[t]), atol=1e-12)
+    assert imu["samples"] == 2 and imu["recorded"] == 4 and imu["extrinsics"] == "motion extrinsics from the file"
 
 
 def test_stray_trailing_bytes_are_dropped(tmp_path: Path) -> None:

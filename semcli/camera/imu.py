@@ -3,7 +3,9 @@
 The D455 samples the gyro (200/400 Hz) and the accelerometer (63-250 Hz) at different rates and times.
 Like realsense-ros' ``unite_imu_method: linear_interpolation``, one sample is emitted per gyro reading, with
 the acceleration linearly interpolated between the two accel readings around it. Before the first and after
-the last accel reading (at the end of a recording) the nearest accel reading is held.
+the last accel reading (at the end of a recording) the nearest accel reading is held. The live recorder
+feeds :class:`ImuCombiner` as readings arrive; readers of recorded accel/gyro topics use
+:func:`unite_accel_gyro`, which runs the same combiner over the whole recording.
 """
 
 from __future__ import annotations
@@ -14,6 +16,8 @@ from collections import deque
 import numpy as np
 
 from semcli.pipeline.frame import ImuSample
+
+__all__ = ["ImuCombiner", "interpolate_accel", "unite_accel_gyro"]
 
 _HISTORY = 32
 
@@ -69,3 +73,16 @@ class ImuCombiner:
         out = [self._sample(t, g) for t, g in self._pending]
         self._pending.clear()
         return out
+
+
+def unite_accel_gyro(accel: list[ImuSample], gyro: list[ImuSample]) -> list[ImuSample]:
+    """Recorded accel and gyro readings (any order; only their acceleration resp. rate is used) as united
+    samples, one per gyro reading, by the recorder's :class:`ImuCombiner`; none without accel readings."""
+    readings = sorted(
+        [(a.stamp_ns, 0, a.linear_acceleration) for a in accel] + [(g.stamp_ns, 1, g.angular_velocity) for g in gyro],
+        key=lambda r: (r[0], r[1]),
+    )
+    comb, out = ImuCombiner(), []
+    for t_ns, is_gyro, xyz in readings:
+        out += comb.add_gyro(t_ns, xyz) if is_gyro else comb.add_accel(t_ns, xyz)
+    return out + comb.flush()

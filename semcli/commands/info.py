@@ -34,7 +34,7 @@ def render(summary: dict[str, Any], console: Console) -> None:
     head.add_row(
         "frames",
         f"{summary['frames']} ({p['pairs']} paired with color, {p['depth_without_color']} depth-only, "
-        f"{p['color_unused']} color frames unused; max dt {p['max_dt_ns'] / 1e6:.1f} ms)",
+        f"{p['color_unused']} color frames unused; by {p['method']}, max dt {p['max_dt_ns'] / 1e6:.1f} ms)",
     )
     aligned = "aligned to color" if summary["aligned"] else "unaligned (depth-to-color extrinsics from the file)"
     head.add_row("depth units", f"{summary['depth']['units_m']:.6g} m, {aligned}")
@@ -43,6 +43,10 @@ def render(summary: dict[str, Any], console: Console) -> None:
     head.add_row(
         "IMU", _yes(imu is not None, imu and f"{imu['samples']} samples, {imu['rate_hz']:.0f} Hz on {imu['topic']}")
     )
+    if imu is not None:
+        frame = f"color optical ({imu['extrinsics']})" if imu["in_color_frame"] else "[yellow]unknown[/]"
+        head.add_row("IMU frame", f"{frame}; {imu['recorded']} readings recorded")
+    head.add_row("timestamps", summary["clock"])
     gt = summary["ground_truth"]
     grid = gt["grid"]
     grid_text = f", grid {grid['rows']}x{grid['cols']} @ {grid['resolution']:.3f} m" if grid else ""

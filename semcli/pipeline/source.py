@@ -2,19 +2,27 @@
 
 Opening a recording scans it once: topics are chosen by message type (overridable), camera infos, /tf,
 /tf_static, IMU and the ground-truth grid are read, and image header stamps are taken without decoding
-pixels so depth can be paired with the nearest color frame. :meth:`Source.frames` then streams the pixels.
+pixels so depth can be paired with color. :meth:`Source.frames` then streams the pixels.
+
+RealSense SDK .db3 files stamp their headers with the recorder's relative arrival times; where every stream
+used has its per-frame metadata (frame number, device timestamp), the device timestamps replace them, and
+depth is paired with the color frame of the same frame number when the two streams share a frame counter.
+IMU samples are expressed in the color optical frame through the recorded motion extrinsics; SDK files
+without them (librealsense .db3 stores none) use librealsense's convention that motion data is rotated into
+the depth sensor's axes (see ``IMU_DEPTH_AXES``), which the summary states.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from types import TracebackType
 from typing import Any
 
 import numpy as np
 
+from semcli.camera.imu import unite_accel_gyro
 from semcli.errors import InputError
 from semcli.pipeline.frame import (
     CameraIntrinsics,
@@ -37,25 +45,35 @@ __all__ = [
     "Source",
     "Streams",
     "TopicOverrides",
-    "combine_accel_gyro",
     "open_source",
+    "pair_by_number",
+    "pair_frames",
     "pair_nearest",
     "pair_tolerance_ns",
 ]
 
 DEFAULT_DEPTH_UNITS_M = 0.001
 FALLBACK_PAIR_DT_NS = 100_000_000
+BY_NUMBER = "frame number"
+DEVICE_CLOCK = "device timestamp"
+HEADER_CLOCK = "header stamp"
+IMU_FROM_FILE = "motion extrinsics from the file"
+IMU_DEPTH_AXES = "no motion extrinsics in the file: IMU axes taken as the depth sensor's (librealsense convention)"
+"""librealsense rotates each motion sample into the depth sensor's coordinate system (its D435i/D455 IMU
+documentation, "Sensor origin and coordinate system"), so only the depth-to-color rotation is needed."""
 
 
 @dataclass(frozen=True)
 class Pairing:
-    """How depth frames were matched to color frames (nearest stamp, each color used once)."""
+    """How depth frames were matched to color frames (each color used once): ``method`` is "frame number",
+    or the nearest "device timestamp" (SDK metadata) or "header stamp"."""
 
     pairs: int
     depth_without_color: int
     color_unused: int
     max_dt_ns: int
     mean_abs_dt_ns: float
+    method: str = HEADER_CLOCK
 
 
 def pair_nearest(depth_ns: np.ndarray, color_ns: np.ndarray, max_dt_ns: int) -> np.ndarray:
@@ -81,6 +99,35 @@ def pair_nearest(depth_ns: np.ndarray, color_ns: np.ndarray, max_dt_ns: int) -> 
     return out
 
 
+def pair_by_number(depth_numbers: np.ndarray, color_numbers: np.ndarray) -> np.ndarray:
+    """Index of the color frame with each depth frame's frame number (-1 for none; each color used once)."""
+    first: dict[int, int] = {}
+    for j, n in enumerate(color_numbers):
+        first.setdefault(int(n), j)
+    out = np.full(len(depth_numbers), -1, np.int64)
+    for i, n in enumerate(depth_numbers):
+        out[i] = first.pop(int(n), -1)
+    return out
+
+
+def pair_frames(
+    depth_ns: np.ndarray,
+    color_ns: np.ndarray,
+    max_dt_ns: int,
+    numbers: tuple[np.ndarray, np.ndarray] | None = None,
+    clock: str = HEADER_CLOCK,
+) -> tuple[np.ndarray, str]:
+    """(color index per depth frame, method): by equal frame ``numbers`` (depth, color) when every such pair
+    is also within half the tolerance in time -- separate sensors (a real D4xx's depth and color) count
+    frames independently, so equal numbers alone prove nothing -- else by nearest stamp (``clock``)."""
+    if numbers is not None:
+        by_number = pair_by_number(*numbers)
+        hit = by_number >= 0
+        if hit.any() and np.all(np.abs(depth_ns[hit] - color_ns[by_number[hit]]) <= max_dt_ns // 2):
+            return by_number, BY_NUMBER
+    return pair_nearest(depth_ns, color_ns, max_dt_ns), clock
+
+
 @dataclass
 class _Scan:
     """What one pass over the small messages and the image header stamps yields."""
@@ -93,6 +140,13 @@ class _Scan:
     depth_units_m: float | None = None
     device: dict[str, str] = field(default_factory=dict)
     grid: dict[str, Any] = field(default_factory=dict)
+    log_ns: dict[str, list[int]] = field(default_factory=dict)
+    """Image and IMU topic -> log times, to match SDK metadata messages to their data."""
+    meta: dict[str, list[tuple[int, tuple[int, int] | None]]] = field(default_factory=dict)
+    """Data topic -> (log time, (frame number, device ns) or None) of its SDK metadata messages."""
+    numbers: dict[str, list[int]] = field(default_factory=dict)
+    """Image topic -> device frame numbers, where the device clock is used."""
+    clock: str = HEADER_CLOCK
 
 
 def _scan(rec: Recording, streams: Streams) -> _Scan:
@@ -107,10 +161,17 @@ def _scan(rec: Recording, streams: Streams) -> _Scan:
     grid = {names.GT_GRID_INFO, names.GT_HEIGHT_GRID, names.GT_CLASS_GRID} & set(types)
     imu_topics = {t for t in (streams.imu, streams.accel, streams.gyro) if t}
     singles = imu_topics | ({units} if units else set())
+    meta = _metadata_topics(types, image_topics | imu_topics)
+    with_meta = set(meta.values())
     scan = _Scan(stamps={t: [] for t in image_topics})
-    for raw in rec.messages(image_topics | info_topics | tf_topics | extrinsics | dev_info | grid | singles):
+    wanted = image_topics | info_topics | tf_topics | extrinsics | dev_info | grid | singles | set(meta)
+    for raw in rec.messages(wanted):
         topic = raw.topic
-        if topic in image_topics:
+        if topic in with_meta:
+            scan.log_ns.setdefault(topic, []).append(raw.log_time_ns)
+        if topic in meta:
+            scan.meta.setdefault(meta[topic], []).append((raw.log_time_ns, rs.frame_metadata(rec.decode(raw))))
+        elif topic in image_topics:
             scan.stamps[topic].append(rec.header_stamp_ns(raw))
             if topic not in scan.first:
                 scan.first[topic] = rec.decode(raw)
@@ -133,9 +194,40 @@ def _scan(rec: Recording, streams: Streams) -> _Scan:
             scan.device.update(rs.info_items(rec.decode(raw)))
         elif topic in grid:
             scan.grid[topic] = rec.decode(raw)
+    times = {t: _device_times(scan, t) for t in with_meta}
+    if times and all(v is not None for v in times.values()):
+        _use_device_clock(scan, {t: v for t, v in times.items() if v is not None})
     for _, samples in scan.imu.values():
         samples.sort(key=lambda s: s.stamp_ns)
     return scan
+
+
+def _metadata_topics(types: dict[str, str], data_topics: set[str]) -> dict[str, str]:
+    """SDK metadata topic -> data topic, for data topics with a String metadata topic (.db3); all or none."""
+    found = {rs.metadata_topic(t): t for t in data_topics}
+    if not rs.is_sdk_recording(types) or any(mt is None or types.get(mt) != rs.STRING for mt in found):
+        return {}
+    return {mt: t for mt, t in found.items() if mt is not None}
+
+
+def _device_times(scan: _Scan, topic: str) -> list[tuple[int, int]] | None:
+    """(frame number, device ns) per message of ``topic``, when each has a metadata message logged with it."""
+    meta = scan.meta.get(topic, [])
+    if [t for t, _ in meta] != scan.log_ns.get(topic, []) or any(x is None for _, x in meta):
+        return None
+    return [x for _, x in meta if x is not None]
+
+
+def _use_device_clock(scan: _Scan, device_times: dict[str, list[tuple[int, int]]]) -> None:
+    """Restamp images and IMU samples with the device timestamps, and keep the images' frame numbers."""
+    for topic, times in device_times.items():
+        if topic in scan.stamps:
+            scan.stamps[topic] = [ns for _, ns in times]
+            scan.numbers[topic] = [n for n, _ in times]
+        elif topic in scan.imu:
+            frame, samples = scan.imu[topic]
+            scan.imu[topic] = (frame, [replace(x, stamp_ns=ns) for x, (_, ns) in zip(samples, times, strict=True)])
+    scan.clock = DEVICE_CLOCK
 
 
 def _grid_truth(scan: _Scan, label: str) -> GridGroundTruth | None:
@@ -225,19 +317,27 @@ class Source:
         raise InputError(f"{self.path}: no sensor_msgs/CameraInfo found for {image_topic}")
 
     def _imu_in_color(self, stamp_ns: int, sdk: bool) -> list[ImuSample] | None:
-        """The IMU samples rotated into the color optical frame (accel and gyro combined where recorded
-        apart); None when the recording has IMU data but no transform to the color frame."""
+        """The IMU samples rotated into the color optical frame (accel and gyro united where recorded apart,
+        see :func:`semcli.camera.imu.unite_accel_gyro`); None when the recording has IMU data but no
+        transform to the color frame. Sets ``imu_extrinsics`` (None, IMU_FROM_FILE or IMU_DEPTH_AXES)."""
         s, rotated = self.streams, {}
+        self.imu_extrinsics: str | None = None
         for topic, (frame, samples) in self._scan.imu.items():
             t = self._scan.tf.lookup(self.color_frame, (rs.motion_frame(topic) if sdk else None) or frame, stamp_ns)
+            how = IMU_FROM_FILE
+            if t is None and sdk:
+                t, how = self.depth_to_color, IMU_DEPTH_AXES
             if t is None:
+                self.imu_extrinsics = None
                 return None
+            # accel and gyro may differ: the assumed convention is reported if either needed it
+            self.imu_extrinsics = how if self.imu_extrinsics in (None, how) else IMU_DEPTH_AXES
             r = t.rotation
             rotated[topic] = [ImuSample(x.stamp_ns, r @ x.linear_acceleration, r @ x.angular_velocity) for x in samples]
         if s.imu:
             return rotated.get(s.imu, [])
         if s.accel and s.gyro:
-            return combine_accel_gyro(rotated.get(s.accel, []), rotated.get(s.gyro, []))
+            return unite_accel_gyro(rotated.get(s.accel, []), rotated.get(s.gyro, []))
         return []
 
     def _pair(self, max_pair_dt_s: float | None) -> None:
@@ -246,7 +346,13 @@ class Source:
         depth_ns = np.asarray(self._scan.stamps[s.depth], np.int64)
         color_ns = np.asarray(self._scan.stamps[s.color] if self.color_intrinsics and s.color else [], np.int64)
         max_dt = pair_tolerance_ns(depth_ns, color_ns, max_pair_dt_s)
-        self._color_for = pair_nearest(depth_ns, color_ns, max_dt)
+        numbers = self._scan.numbers
+        by_number = (
+            (np.asarray(numbers[s.depth]), np.asarray(numbers[s.color]))
+            if s.color and s.depth in numbers and s.color in numbers and len(color_ns)
+            else None
+        )
+        self._color_for, method = pair_frames(depth_ns, color_ns, max_dt, by_number, self._scan.clock)
         paired = self._color_for >= 0
         dts = np.abs(depth_ns[paired] - color_ns[self._color_for[paired]])
         self.pairing = Pairing(
@@ -255,6 +361,7 @@ class Source:
             color_unused=len(color_ns) - int(paired.sum()),
             max_dt_ns=max_dt,
             mean_abs_dt_ns=float(dts.mean()) if dts.size else 0.0,
+            method=method,
         )
         # ground truth is aligned to color and carries its stamp (or the depth stamp without color)
         self._gt_for: dict[int, tuple[int, int]] = {}
@@ -368,6 +475,7 @@ class Source:
             "duration_s": (rec.end_ns - rec.start_ns) / 1e9,
             "topics": [{"topic": t.topic, "type": t.msgtype, "count": t.count} for _, t in sorted(rec.topics.items())],
             "frames": len(self),
+            "clock": scan.clock,
             "pairing": asdict(self.pairing),
             "depth": {**depth, "units_m": self.depth_units_m},
             "color": self._stream_summary(s.color, self.color_intrinsics, self.color_frame)
@@ -385,6 +493,7 @@ class Source:
                 "recorded": sum(len(samples) for _, samples in scan.imu.values()),
                 "rate_hz": (len(imu) - 1) / imu_span_s if imu_span_s > 0 else 0.0,
                 "in_color_frame": self._imu is not None,
+                "extrinsics": self.imu_extrinsics,
             }
             if scan.imu
             else None,
@@ -428,20 +537,6 @@ class Source:
         self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
     ) -> None:
         self.close()
-
-
-def combine_accel_gyro(accel: list[ImuSample], gyro: list[ImuSample]) -> list[ImuSample]:
-    """One sample per accelerometer reading, with the angular rate linearly interpolated from the gyro
-    (held at its ends), as realsense-ros' ``unite_imu_method: linear_interpolation`` does."""
-    if not accel or not gyro:
-        return []
-    g_ns = np.array([g.stamp_ns for g in gyro], np.float64)
-    w = np.array([g.angular_velocity for g in gyro], float)
-    out = []
-    for a in accel:
-        rate = np.array([np.interp(float(a.stamp_ns), g_ns, w[:, k]) for k in range(3)])
-        out.append(ImuSample(a.stamp_ns, a.linear_acceleration, rate))
-    return out
 
 
 def pair_tolerance_ns(depth_ns: np.ndarray, color_ns: np.ndarray, max_pair_dt_s: float | None) -> int:

@@ -1,8 +1,10 @@
 """`record --from FILE`: convert a recording made elsewhere into the session format, frame-synchronised.
 
 RealSense SDK .bag/.db3 files and realsense-ros ROS 1 / rosbag2 recordings are read through the source
-stage (:func:`semcli.pipeline.source.open_source`, which pairs depth with the nearest color frame); each
-pair is written like a live recording (same topics, camera infos, /tf_static), atomically.
+stage (:func:`semcli.pipeline.source.open_source`, which pairs depth with color by frame number or nearest
+timestamp); each pair is written like a live recording (same topics, camera infos, /tf_static), atomically,
+with the IMU samples the source gives in the color optical frame (the session's IMU frame is then the color
+frame; how its rotation was known is kept in the ``import`` metadata as ``imu_extrinsics``).
 """
 
 from __future__ import annotations
@@ -33,9 +35,9 @@ class ImportReport:
     def line(self) -> str:
         p = self.pairing
         return (
-            f"{self.source} -> {self.out}: {self.frames} frames ({p.pairs} pairs; dropped {p.depth_without_color} "
-            f"depth without color, {p.color_unused} unused color), {self.imu_samples} IMU samples, "
-            f"{'aligned' if self.aligned else 'raw'} depth"
+            f"{self.source} -> {self.out}: {self.frames} frames ({p.pairs} pairs by {p.method}; dropped "
+            f"{p.depth_without_color} depth without color, {p.color_unused} unused color), {self.imu_samples} IMU "
+            f"samples, {'aligned' if self.aligned else 'raw'} depth"
         )
 
 
@@ -51,7 +53,10 @@ def import_recording(src: Path, out: Path, *, compress: str = "none") -> ImportR
         if source.streams.color is None:
             raise InputError(f"{src}: no color stream (a session needs color and depth)")
         pairing = json.dumps(asdict(source.pairing))
-        metadata = {**source.metadata, "import": {"source": str(src), "pairing": pairing}}
+        note = {"source": str(src), "pairing": pairing}
+        if source.imu_extrinsics is not None:
+            note["imu_extrinsics"] = source.imu_extrinsics
+        metadata = {**source.metadata, "import": note}
         with SessionWriter(out, metadata=metadata, atomic=True) as writer:
             fw: SessionFrameWriter | None = None
             for frame in source.frames():

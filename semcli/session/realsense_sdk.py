@@ -4,12 +4,16 @@ Streams live under ``/device_<d>/sensor_<s>/<Type>_<i>/``: images on ``image/dat
 ``.../compressedDepth`` in .db3), camera info, per-stream extrinsics on ``tf/<ref>`` (a Transform giving
 T_stream_ref in .bag files; .db3 files also publish them on /tf_static), options such as the depth units
 on ``/device_<d>/sensor_<s>/option/Depth Units/value`` (Float32; a String ``Depth_Units`` in .db3).
+In .db3 files the header stamps are the recorder's arrival times relative to its start; the device's frame
+number and timestamp (ms) of each message are on ``<Type>_<i>/image/metadata`` (``imu/metadata``), a String
+``Frame number=...;timestamp=...;`` written beside the data with the same log time.
 """
 
 from __future__ import annotations
 
 import re
 from collections.abc import Iterable
+from decimal import Decimal, InvalidOperation
 from typing import Any
 
 from semcli.pipeline.frame import RigidTransform
@@ -20,6 +24,7 @@ _MOTION = re.compile(r"^/device_\d+/sensor_\d+/(Accel|Gyro)_\d+/imu/data$")
 _EXTRINSIC = re.compile(r"^/device_\d+/sensor_\d+/([A-Za-z]+)_\d+/tf/(\w+)$")
 _DEPTH_UNITS = re.compile(r"^/device_\d+/sensor_\d+/option/Depth[ _]Units/value$")
 _INFO = re.compile(r"^/device_\d+/info$")
+_DATA = re.compile(r"^(/device_\d+/sensor_\d+/[A-Za-z]+_\d+/(?:image|imu))/data(?:/compressed|/compressedDepth)?$")
 TRANSFORM = "geometry_msgs/msg/Transform"
 FLOAT32 = "std_msgs/msg/Float32"
 STRING = "std_msgs/msg/String"
@@ -79,8 +84,24 @@ def info_topics(topics: Iterable[str]) -> list[str]:
 
 
 def info_items(msg: Any) -> dict[str, str]:
-    """Key/value pairs of an info message: a KeyValue (.bag) or a ``key=value;...`` String (.db3)."""
+    """Key/value pairs of an info or metadata message: a KeyValue (.bag) or a ``key=value;...`` String (.db3)."""
     if hasattr(msg, "key"):
         return {str(msg.key): str(msg.value)}
     items = (part.split("=", 1) for part in str(msg.data).split(";") if "=" in part)
     return {k.strip(): v.strip() for k, v in items}
+
+
+def metadata_topic(data_topic: str) -> str | None:
+    """The per-frame metadata topic beside an SDK image or IMU data topic."""
+    match = _DATA.match(data_topic)
+    return f"{match.group(1)}/metadata" if match else None
+
+
+def frame_metadata(msg: Any) -> tuple[int, int] | None:
+    """(frame number, device timestamp in ns, exact) of a .db3 ``Frame number=...;timestamp=...`` String;
+    None for a .bag KeyValue (one key per message) or a String lacking either key."""
+    items = info_items(msg)
+    try:
+        return int(items["Frame number"]), int(Decimal(items["timestamp"]) * 1_000_000)
+    except (KeyError, ValueError, InvalidOperation):
+        return None
