@@ -1,0 +1,68 @@
+"""Segmentation speed on this CPU with 2 threads: model forward per config at its input size, post-processing of
+a frame with 10 instances at 640x480, and the lite model's whole frame (resize + model + post-processing)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from semcli.segmentation.config import load_model_config
+from semcli.segmentation.postprocess import postprocess
+from semcli.segmentation.preprocess import to_tensor
+from semcli.segmentation.yolact import Yolact, build_model
+
+CONFIGS = ["yolact_res2net_lite", "yolact_r50", "yolact_res2net50"]
+IMAGE_SIZE = (480, 640)
+INSTANCES = 10
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _two_threads() -> None:
+    torch.set_num_threads(2)
+
+
+def _model(name: str) -> Yolact:
+    torch.manual_seed(0)
+    return build_model(load_model_config(name), num_classes=4).eval()
+
+
+def _with_instances(preds: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """Class logits of a scene with INSTANCES confident, spread-out detections (an untrained net has none)."""
+    conf = torch.zeros_like(preds["conf"])
+    conf[..., 0] = 5.0
+    picks = torch.linspace(0, conf.shape[1] - 1, INSTANCES).long()
+    conf[0, picks, 1 + picks % (conf.shape[2] - 1)] = 10.0
+    return {**preds, "conf": conf}
+
+
+@pytest.mark.parametrize("name", CONFIGS)
+def test_model_forward(benchmark, name: str) -> None:
+    model = _model(name)
+    size = model.cfg.input_size
+    x = torch.randn(1, 3, size, size)
+    with torch.inference_mode():
+        benchmark.pedantic(model, args=(x,), rounds=10 if size <= 320 else 3, warmup_rounds=1)
+
+
+@pytest.mark.parametrize("name", CONFIGS)
+def test_postprocess(benchmark, name: str) -> None:
+    model = _model(name)
+    size = model.cfg.input_size
+    with torch.inference_mode():
+        preds = _with_instances(model(torch.randn(1, 3, size, size)))
+        dets = benchmark(postprocess, preds, [IMAGE_SIZE], 0.3)
+    assert len(dets[0]) > 0
+
+
+def test_lite_frame(benchmark) -> None:
+    """The real-time target: >= 10 frames per second (<= 100 ms) on 2 cores, post-processing included."""
+    model = _model("yolact_res2net_lite")
+    rgb = np.random.default_rng(0).integers(0, 255, (*IMAGE_SIZE, 3), dtype=np.uint8)
+
+    def frame() -> int:
+        preds = _with_instances(model(to_tensor(rgb, model.cfg.input_size)))
+        return len(postprocess(preds, [IMAGE_SIZE], 0.3)[0])
+
+    with torch.inference_mode():
+        assert benchmark.pedantic(frame, rounds=20, warmup_rounds=2) > 0

@@ -1,0 +1,100 @@
+"""Atomic checkpoint files holding the full training state, and the RNG capture that makes --resume exact.
+
+Layout: {"model": state_dict, "model_config": dict, "classes": [...], "optimizer", "scheduler", "scaler",
+"epoch" (epochs completed), "rng", "train_config", "best_metric", "history"}; the Predictor needs only the first three.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from semcli.errors import InputError
+
+REQUIRED_KEYS = ("model", "model_config", "classes")
+RESUME_KEYS = ("optimizer", "scheduler", "epoch", "rng", "train_config")
+
+
+@contextmanager
+def atomic_path(path: Path) -> Iterator[Path]:
+    """Yield a temporary path beside path; on success rename it over path, on error remove it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    tmp = Path(name)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_json_atomic(path: Path, payload: Any) -> None:
+    """Write payload as indented JSON atomically."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(payload, indent=1, default=str))
+
+
+def capture_rng() -> dict[str, Any]:
+    """The python, numpy and torch (CPU and CUDA) generator states, as plain data and tensors (weights_only-safe)."""
+    name, keys, pos, has_gauss, cached = np.random.get_state()
+    numpy_state = {"name": name, "keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos)}
+    numpy_state.update(has_gauss=int(has_gauss), cached=float(cached))
+    state: dict[str, Any] = {"python": random.getstate(), "numpy": numpy_state, "torch": torch.get_rng_state()}
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def restore_rng(state: dict[str, Any]) -> None:
+    """Restore the generator states captured by capture_rng."""
+    random.setstate(state["python"])
+    n = state["numpy"]
+    np.random.set_state((n["name"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached"]))
+    torch.set_rng_state(state["torch"])
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
+    """torch.save the state atomically (a crash never leaves a truncated checkpoint)."""
+    missing = [k for k in REQUIRED_KEYS if k not in state]
+    if missing:
+        raise ValueError(f"checkpoint state lacks {missing}")
+    with atomic_path(path) as tmp:
+        torch.save(state, tmp)
+
+
+def load_checkpoint(path: Path, *, for_resume: bool = False) -> dict[str, Any]:
+    """Load a checkpoint on the CPU; InputError naming the file when it is missing, unreadable or incomplete."""
+    if not path.is_file():
+        raise InputError(f"{path}: checkpoint not found")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise InputError(f"{path}: not a readable checkpoint ({exc})") from exc
+    wanted = REQUIRED_KEYS + (RESUME_KEYS if for_resume else ())
+    missing = [k for k in wanted if not isinstance(state, dict) or k not in state]
+    if missing:
+        raise InputError(f"{path}: checkpoint lacks key(s) {', '.join(missing)}")
+    return state
+
+
+def export_weights(src: Path, dst: Path) -> dict[str, Any]:
+    """Write the inference part of a training checkpoint (weights, model config, classes, the epoch and its
+    validation record; no optimizer state) to dst atomically; returns it."""
+    state = load_checkpoint(src)
+    history = state.get("history") or [{}]
+    slim = {k: state[k] for k in REQUIRED_KEYS}
+    slim.update(epoch=state.get("epoch"), train_config=state.get("train_config"), record=history[-1])
+    save_checkpoint(dst, slim)
+    return slim

@@ -1,0 +1,90 @@
+"""Model configuration (backbone, FPN, heads, anchors, loss weights) from YAML in configs/model/; unknown keys fail."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, PositiveInt, ValidationError
+
+from semcli.errors import InputError
+
+MODEL_CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs" / "model"
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class BackboneConfig(_Strict):
+    """ResNet / Res2Net bottleneck backbone; ``scale`` and ``base_width`` only matter for Res2Net."""
+
+    kind: Literal["resnet", "res2net"] = "resnet"
+    layers: tuple[PositiveInt, PositiveInt, PositiveInt, PositiveInt] = (3, 4, 6, 3)
+    base_width: int = Field(64, ge=1)
+    scale: int = Field(4, ge=1)
+
+
+class LossConfig(_Strict):
+    """YOLACT's loss weights and matching thresholds."""
+
+    pos_iou: float = Field(0.5, gt=0, le=1)
+    neg_iou: float = Field(0.4, gt=0, le=1)
+    negpos_ratio: int = Field(3, ge=1)
+    conf_weight: float = 1.0
+    box_weight: float = 1.5
+    mask_weight: float = 6.125
+    semantic_weight: float = 1.0
+    masks_to_train: int = Field(100, ge=1)
+
+
+class ModelConfig(_Strict):
+    """Everything that defines the network's shape (saved in checkpoints as ``model_config``)."""
+
+    name: str
+    input_size: int = Field(550, ge=64)
+    width_multiplier: float = Field(1.0, gt=0, le=4)
+    backbone: BackboneConfig = BackboneConfig()
+    fpn_channels: int = Field(256, ge=8)
+    num_prototypes: int = Field(32, ge=1)
+    proto_convs: int = Field(3, ge=0)
+    head_convs: int = Field(1, ge=0)
+    anchor_scales: tuple[float, float, float, float, float] = (24, 48, 96, 192, 384)
+    """Anchor side per level P3..P7 in pixels at a 550-pixel input (YOLACT); scaled with input_size."""
+    aspect_ratios: tuple[float, ...] = (1.0, 0.5, 2.0)
+    loss: LossConfig = LossConfig()
+
+
+def scaled(channels: int, multiplier: float) -> int:
+    """Channel count after the width multiplier, at least 8 and a multiple of 4 (keeps convs efficient)."""
+    return max(8, round(channels * multiplier / 4) * 4)
+
+
+def load_model_config(name_or_path: str | Path) -> ModelConfig:
+    """Read a model config by name (``configs/model/<name>.yaml``) or path; bad keys raise a one-line InputError."""
+    path = Path(name_or_path)
+    if not path.suffix:
+        path = MODEL_CONFIG_DIR / f"{name_or_path}.yaml"
+    if not path.is_file():
+        known = ", ".join(sorted(p.stem for p in MODEL_CONFIG_DIR.glob("*.yaml")))
+        raise InputError(f"model config {name_or_path}: not found (known configs: {known})")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise InputError(f"model config {path}: not valid YAML ({str(exc).splitlines()[0]})") from exc
+    return model_config_from_dict(data, str(path))
+
+
+def model_config_from_dict(data: object, source: str) -> ModelConfig:
+    """Validate a config mapping (from YAML or a checkpoint); ``source`` names it in the one-line error."""
+    if not isinstance(data, dict):
+        raise InputError(f"model config {source}: expected a mapping of keys")
+    try:
+        return ModelConfig.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        key = ".".join(str(p) for p in err["loc"])
+        if err["type"] == "extra_forbidden":
+            raise InputError(f"model config {source}: unknown key '{key}'") from exc
+        raise InputError(f"model config {source}: invalid '{key}': {err['msg']}") from exc

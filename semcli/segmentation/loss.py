@@ -1,0 +1,105 @@
+"""YOLACT's training loss: softmax class loss with 3:1 online hard-negative mining, smooth-L1 box loss, mask BCE
+of sigmoid(prototypes · coefficients) cropped by the GT box and normalised by its area, auxiliary semantic BCE."""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+from torch.nn import functional
+
+from semcli.segmentation.box_utils import box_region, match
+from semcli.segmentation.config import ModelConfig
+
+
+def hard_negatives(conf: Tensor, conf_t: Tensor, ratio: int) -> Tensor:
+    """[B, A] bool: per image the ``ratio`` x max(1, #positives) background priors (conf_t == 0) with the highest
+    background loss; positives and neutral priors are never chosen."""
+    bg_loss = torch.logsumexp(conf, dim=-1) - conf[..., 0]
+    candidates = conf_t == 0
+    bg_loss = bg_loss.detach().masked_fill(~candidates, -1.0)
+    rank = bg_loss.argsort(dim=1, descending=True).argsort(dim=1)
+    num_neg = (ratio * (conf_t > 0).sum(dim=1, keepdim=True).clamp(min=1)).clamp(max=conf.shape[1] - 1)
+    return (rank < num_neg) & candidates
+
+
+def downsample_masks(masks: Tensor, size: tuple[int, int]) -> Tensor:
+    """Binary [N, h, w] masks at ``size`` (area average, then > 0.5)."""
+    if masks.shape[0] == 0:
+        return masks.new_zeros((0, *size))
+    return (functional.interpolate(masks[None].float(), size=size, mode="area")[0] > 0.5).float()
+
+
+class YolactLoss(nn.Module):
+    """``forward(preds, targets)`` -> {"class", "box", "mask", "semantic", "total"} (see iface.md for shapes)."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        self.p = cfg.loss
+
+    def forward(self, preds: dict[str, Tensor], targets: list[dict[str, Tensor]]) -> dict[str, Tensor]:
+        loc, conf, priors = preds["loc"], preds["conf"], preds["priors"].float()
+        device = loc.device  # matching in float32 also under mixed precision
+        matched = [
+            match(t["boxes"].to(device, torch.float32), t["labels"].to(device), priors, self.p.pos_iou, self.p.neg_iou)
+            for t in targets
+        ]
+        conf_t = torch.stack([m[0] for m in matched])
+        loc_t = torch.stack([m[1] for m in matched])
+        pos = conf_t > 0
+        num_pos = pos.sum().clamp(min=1)
+
+        box = functional.smooth_l1_loss(loc[pos], loc_t[pos], reduction="sum") / num_pos
+        chosen = pos | hard_negatives(conf, conf_t, self.p.negpos_ratio)
+        cls = functional.cross_entropy(conf[chosen], conf_t[chosen], reduction="sum") / num_pos
+        proto_size = tuple(preds["proto"].shape[1:3])
+        mask = self._mask_loss(preds, targets, pos, [m[2] for m in matched], proto_size)
+        losses = {
+            "class": cls * self.p.conf_weight,
+            "box": box * self.p.box_weight,
+            "mask": mask * self.p.mask_weight,
+        }
+        if "segm" in preds:
+            losses["semantic"] = self._semantic_loss(preds["segm"], targets) * self.p.semantic_weight
+        losses["total"] = sum(losses.values(), torch.zeros((), device=device))
+        return losses
+
+    def _mask_loss(
+        self,
+        preds: dict[str, Tensor],
+        targets: list[dict[str, Tensor]],
+        pos: Tensor,
+        gt_index: list[Tensor],
+        size: tuple[int, int],
+    ) -> Tensor:
+        """Mean over trained positives of the in-box BCE sum / box area (both in prototype pixels)."""
+        total, count = preds["proto"].new_zeros(()), 0
+        for b, target in enumerate(targets):
+            idx = pos[b].nonzero().squeeze(1)
+            if idx.numel() > self.p.masks_to_train:
+                idx = idx[torch.randperm(idx.numel(), device=idx.device)[: self.p.masks_to_train]]
+            if idx.numel() == 0:
+                continue
+            gt = gt_index[b][idx]
+            gt_masks = downsample_masks(target["masks"].to(preds["proto"]), size)[gt]
+            boxes = target["boxes"].to(preds["proto"])[gt]
+            logits = torch.einsum("hwk,nk->nhw", preds["proto"][b], preds["coef"][b, idx])
+            bce = functional.binary_cross_entropy_with_logits(logits, gt_masks, reduction="none")
+            bce = bce * box_region(boxes, *size)
+            area = ((boxes[:, 2] - boxes[:, 0]) * size[1] * (boxes[:, 3] - boxes[:, 1]) * size[0]).clamp(min=1.0)
+            total = total + (bce.sum(dim=(1, 2)) / area).sum()
+            count += idx.numel()
+        return total / max(count, 1)
+
+    def _semantic_loss(self, segm: Tensor, targets: list[dict[str, Tensor]]) -> Tensor:
+        """Per-pixel BCE of the semantic head against the union of each class's GT masks, mean over pixels."""
+        total = segm.new_zeros(())
+        size = tuple(segm.shape[-2:])
+        for b, target in enumerate(targets):
+            want = segm.new_zeros(segm.shape[1:])
+            masks = downsample_masks(target["masks"].to(segm), size)
+            labels = target["labels"].to(segm.device)
+            want.index_put_((labels,), masks, accumulate=True).clamp_(max=1.0)
+            total = total + functional.binary_cross_entropy_with_logits(segm[b], want, reduction="sum") / (
+                size[0] * size[1]
+            )
+        return total / len(targets)

@@ -1,0 +1,118 @@
+"""Network output -> instances: decode boxes, per-class (Fast) NMS, top-k, masks = sigmoid(P·c) cropped by the box,
+upsampled to the image size and thresholded at 0.5."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import torch
+from torch import Tensor
+from torch.nn import functional
+
+from semcli.segmentation.box_utils import decode, fast_nms_mask, nms
+
+
+@dataclass(frozen=True)
+class Detections:
+    """Instances of one image: labels (N,) int64 class index 0..C-1, scores (N,) float32, boxes (N, 4) float32
+    x1, y1, x2, y2 in pixels, masks (N, H, W) bool at the image size."""
+
+    labels: np.ndarray
+    scores: np.ndarray
+    boxes: np.ndarray
+    masks: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.labels.shape[0])
+
+
+def _class_nms(
+    boxes: Tensor, scores: Tensor, score_threshold: float, nms_iou: float, pre_nms_top_k: int, method: str
+) -> tuple[Tensor, Tensor]:
+    """Per-class NMS over candidates boxes [n, 4], scores [n, C] -> (candidate index, class) of the kept ones."""
+    k = min(pre_nms_top_k, scores.shape[0])
+    top, idx = scores.T.topk(k, dim=1)  # [C, k], sorted by decreasing score
+    valid = top > score_threshold
+    if method == "fast":
+        keep = fast_nms_mask(boxes[idx], nms_iou) & valid
+    else:
+        keep = torch.zeros_like(valid)
+        for c in range(idx.shape[0]):
+            cols = valid[c].nonzero().squeeze(1)
+            keep[c, cols[nms(boxes[idx[c, cols]], top[c, cols], nms_iou)]] = True
+    cls = torch.arange(idx.shape[0], device=idx.device)[:, None].expand_as(idx)
+    return idx[keep], cls[keep]
+
+
+def bilinear_matrix(out_size: int, in_size: int) -> Tensor:
+    """[out_size, in_size] weights of 1-D bilinear resampling (align_corners=False, as torch's interpolate), so
+    that a 2-D resize is ``Ry @ image @ Rx.T`` and a crop of it only needs the crop's rows of Ry and Rx."""
+    src = ((torch.arange(out_size, dtype=torch.float32) + 0.5) * in_size / out_size - 0.5).clamp(min=0)
+    lo = src.floor().long().clamp(max=in_size - 1)
+    hi = (lo + 1).clamp(max=in_size - 1)
+    frac = src - lo
+    weights = torch.zeros(out_size, in_size)
+    rows = torch.arange(out_size)
+    weights.index_put_((rows, lo), 1 - frac, accumulate=True)
+    weights.index_put_((rows, hi), frac, accumulate=True)
+    return weights
+
+
+def _instance_masks(proto: Tensor, coef: Tensor, boxes: Tensor, h: int, w: int) -> Tensor:
+    """[n, h, w] bool: sigmoid(P · c) bilinearly upsampled to the image, > 0.5, inside the (normalised) box.
+
+    Only the pixels of each box (grown by one pixel, see box_region) are resampled: a frame costs what its
+    instances cover, not n full images.
+    """
+    out = torch.zeros((coef.shape[0], h, w), dtype=torch.bool, device=proto.device)
+    if coef.shape[0] == 0:
+        return out
+    probs = torch.sigmoid(torch.einsum("hwk,nk->nhw", proto, coef))
+    ry = bilinear_matrix(h, proto.shape[0]).to(probs)
+    rx = bilinear_matrix(w, proto.shape[1]).to(probs)
+    scale = torch.tensor([w, h, w, h], dtype=boxes.dtype, device=boxes.device)
+    grow = torch.tensor([-1, -1, 1, 1], dtype=boxes.dtype, device=boxes.device)
+    limits = (boxes * scale + grow).ceil().clamp(min=0)  # pixel c is inside iff x1 - 1 <= c < x2 + 1
+    for i, (x1, y1, x2, y2) in enumerate(limits.long().tolist()):
+        x2, y2 = min(x2, w), min(y2, h)
+        if x2 > x1 and y2 > y1:
+            out[i, y1:y2, x1:x2] = ry[y1:y2] @ probs[i] @ rx[x1:x2].T > 0.5
+    return out
+
+
+def postprocess(
+    preds: dict[str, Tensor],
+    sizes: list[tuple[int, int]],
+    score_threshold: float = 0.05,
+    top_k: int = 100,
+    nms_iou: float = 0.5,
+    *,
+    pre_nms_top_k: int = 200,
+    method: Literal["fast", "standard"] = "fast",
+) -> list[Detections]:
+    """Detections per image of the batch; ``sizes`` are the (height, width) of the original images, ``top_k`` the
+    most detections kept per image, ``pre_nms_top_k`` the candidates per class entering NMS."""
+    results = []
+    with torch.no_grad():
+        probs = functional.softmax(preds["conf"], dim=-1)[..., 1:]
+        for b, (h, w) in enumerate(sizes):
+            cand = probs[b].amax(dim=1) > score_threshold
+            boxes = decode(preds["loc"][b][cand], preds["priors"][cand]).clamp(0, 1)
+            cand_probs, cand_coef = probs[b][cand], preds["coef"][b][cand]
+            idx, cls = _class_nms(boxes, cand_probs, score_threshold, nms_iou, pre_nms_top_k, method)
+            scores = cand_probs[idx, cls]
+            order = scores.argsort(descending=True)[:top_k]
+            idx, cls, scores, boxes = idx[order], cls[order], scores[order], boxes[idx[order]]
+            masks = _instance_masks(preds["proto"][b], cand_coef[idx], boxes, h, w)
+            scale = torch.tensor([w, h, w, h], dtype=boxes.dtype, device=boxes.device)
+            results.append(
+                Detections(
+                    labels=cls.cpu().numpy().astype(np.int64),
+                    scores=scores.float().cpu().numpy(),
+                    boxes=(boxes * scale).float().cpu().numpy(),
+                    masks=masks.cpu().numpy(),
+                )
+            )
+    return results

@@ -1,0 +1,70 @@
+"""Inference from a checkpoint: RGB image -> instances and the per-pixel class image used by build-map."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from semcli.errors import InputError
+from semcli.segmentation.checkpoint import load_checkpoint
+from semcli.segmentation.config import ModelConfig, model_config_from_dict
+from semcli.segmentation.postprocess import Detections, postprocess
+from semcli.segmentation.preprocess import to_tensor
+from semcli.segmentation.yolact import Yolact, build_model
+
+
+def class_image_from_detections(dets: Detections, shape: tuple[int, int]) -> np.ndarray:
+    """(H, W) uint8: class index + 1 under each instance mask, 0 elsewhere; the higher score wins where masks
+    overlap (instances are painted in increasing score order)."""
+    out = np.zeros(shape, dtype=np.uint8)
+    for i in np.argsort(dets.scores, kind="stable"):
+        out[dets.masks[i]] = dets.labels[i] + 1
+    return out
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return text[0] if text else type(exc).__name__
+
+
+class Predictor:
+    """A model in eval mode with its class names; ``predict`` and ``class_image`` take (H, W, 3) uint8 RGB."""
+
+    def __init__(
+        self, model: Yolact, cfg: ModelConfig, classes: list[str], device: str = "cpu", score_threshold: float = 0.3
+    ) -> None:
+        self.model, self.cfg, self.classes = model.eval().to(device), cfg, list(classes)
+        self.device, self.score_threshold = device, score_threshold
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, device: str = "cpu", score_threshold: float = 0.3) -> Predictor:
+        """Load ``{"model", "model_config", "classes", ...}``; a missing, corrupt or mismatching file -> InputError."""
+        path = Path(path)
+        try:
+            ckpt = load_checkpoint(path)
+        except InputError as exc:  # torch's load errors span several lines; the CLI contract is one
+            raise InputError(_first_line(exc)) from exc
+        cfg = model_config_from_dict(ckpt["model_config"], f"in checkpoint {path}")
+        classes = ckpt["classes"]
+        if not isinstance(classes, list) or not classes or not all(isinstance(c, str) for c in classes):
+            raise InputError(f"checkpoint {path}: 'classes' must be a non-empty list of names")
+        model = build_model(cfg, len(classes))
+        try:
+            model.load_state_dict(ckpt["model"])
+        except (RuntimeError, TypeError, AttributeError) as exc:
+            raise InputError(f"checkpoint {path}: weights do not match its model_config ({_first_line(exc)})") from exc
+        return cls(model, cfg, classes, device, score_threshold)
+
+    def predict(self, rgb: np.ndarray) -> Detections:
+        """Instances above the score threshold, boxes and masks at the image's size."""
+        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+            raise InputError(f"predictor: expected an (H, W, 3) uint8 RGB image, got {rgb.shape} {rgb.dtype}")
+        with torch.inference_mode():
+            preds = self.model(to_tensor(rgb, self.cfg.input_size).to(self.device))
+            return postprocess(preds, [rgb.shape[:2]], score_threshold=self.score_threshold)[0]
+
+    def class_image(self, rgb: np.ndarray) -> np.ndarray:
+        """(H, W) uint8 per-pixel class: index in ``classes`` + 1, 0 background."""
+        return class_image_from_detections(self.predict(rgb), rgb.shape[:2])
