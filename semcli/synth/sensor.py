@@ -1,0 +1,60 @@
+"""One capture of the simulated D455: shaded color, noisy aligned depth and the exact labels of each pixel."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from semcli.pipeline.frame import CameraIntrinsics, RigidTransform
+from semcli.synth.camera import BASELINE, COLOR_OFFSET, DEPTH_OFFSET, link_to
+from semcli.synth.noise import DepthNoise, noisy_depth
+from semcli.synth.render import Hits, Raycaster, shade
+from semcli.synth.scene import Scene
+
+
+@dataclass(frozen=True)
+class Capture:
+    """Images aligned to the color camera and its pose T_map_color."""
+
+    color: np.ndarray
+    depth: np.ndarray
+    """(H, W) float32 measured depth (m), 0 where the D455 has none."""
+    exact_depth: np.ndarray
+    """(H, W) float32 noise-free depth (m), 0 where no surface was hit."""
+    class_image: np.ndarray
+    instance_image: np.ndarray
+    pose: RigidTransform
+
+
+def color_view(
+    caster: Raycaster,
+    scene: Scene,
+    pose_map_link: RigidTransform,
+    k: CameraIntrinsics,
+    texture_seed: int,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, Hits, RigidTransform]:
+    """The shaded color image, the exact hits behind each pixel and the color camera pose T_map_color."""
+    pose_color = pose_map_link.compose(link_to(COLOR_OFFSET))
+    hits = caster.view(k, pose_color)
+    return shade(caster, hits, scene.materials, scene.lighting, texture_seed, rng), hits, pose_color
+
+
+def capture(
+    caster: Raycaster,
+    scene: Scene,
+    pose_map_link: RigidTransform,
+    k: CameraIntrinsics,
+    noise: DepthNoise,
+    texture_seed: int,
+    rng: np.random.Generator,
+) -> Capture:
+    """Render the color view, then mask depth where either imager of the stereo pair cannot see the point."""
+    color, hits, pose_color = color_view(caster, scene, pose_map_link, k, texture_seed, rng)
+    measurable = np.ones_like(hits.depth, dtype=bool)
+    for offset in (DEPTH_OFFSET, DEPTH_OFFSET + np.array([0.0, -BASELINE, 0.0])):
+        imager = pose_map_link.compose(link_to(offset))
+        measurable &= caster.seen_from(hits, imager.translation, k, imager)
+    depth = noisy_depth(hits.depth, measurable, noise, rng)
+    return Capture(color, depth, hits.depth, hits.class_image, hits.instance_image, pose_color)
