@@ -14,6 +14,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # map_sc
 
 MAP_STAGE_MEANS: dict[tuple[str, str], float] = {}
 """(case, implementation) -> mean seconds per frame, filled by bench_map_stages.py."""
+MAP_STAGE_POINTS: dict[str, int] = {}
+"""case -> points per frame."""
 
 
 def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
@@ -22,6 +24,7 @@ def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
         fast, ref = MAP_STAGE_MEANS.get((case, "numba")), MAP_STAGE_MEANS.get((case, "numpy"))
         if fast and ref:
             terminalreporter.write_line(
-                f"map stages {case}: numba {fast * 1e3:.2f} ms/frame, NumPy {ref * 1e3:.2f} ms/frame, "
+                f"map stages {case} ({MAP_STAGE_POINTS.get(case, 0)} points): numba {fast * 1e3:.2f} ms/frame, "
+                f"NumPy {ref * 1e3:.2f} ms/frame, "
                 f"NumPy/numba = {ref / fast:.1f}x"
             )

@@ -1,0 +1,75 @@
+"""The map stages (semantic cloud + height computation + fusion) per frame: numba kernels vs plain NumPy.
+
+Scenes are the analytic floor/step of tests/map_scenes.py; map, depth range and pose noise are the defaults
+of configs/build_map.yaml (12 m x 12 m at 2 cm, 0.3-6 m, 0.2° rotation std). Timed with the thread's CPU
+clock, so other processes on the shared machine do not count; all kernels are single-threaded.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import pytest
+from conftest import MAP_STAGE_MEANS, MAP_STAGE_POINTS
+from map_scenes import D455_848, StepScene, numpy_cloud, numpy_fuse, numpy_heights
+
+from semcli.pipeline.cloud import semantic_cloud
+from semcli.pipeline.frame import CameraIntrinsics, Frame
+from semcli.pipeline.fusion import FusionParams, fuse
+from semcli.pipeline.grid import ElevationMap, GridGeometry
+from semcli.pipeline.height import SensorNoiseModel, compute_heights
+
+MIN_DEPTH, MAX_DEPTH = 0.3, 6.0
+ROTATION_COV = np.eye(3) * np.deg2rad(0.2) ** 2
+NOISE = SensorNoiseModel()
+PARAMS = FusionParams()
+MEGA = CameraIntrinsics(width=1280, height=800, fx=600.0, fy=600.0, cx=639.5, cy=399.5)  # 1.02 M pixels
+
+CASES = {
+    "848x480": (StepScene(camera_height=0.5, pitch=np.deg2rad(30), step_x=2.0, step_height=0.15), D455_848),
+    "1M points": (StepScene(camera_height=1.5, pitch=1.1, step_x=2.0, step_height=0.15), MEGA),
+}
+
+
+def _grid() -> ElevationMap:
+    return ElevationMap(GridGeometry(rows=600, cols=600, resolution=0.02, origin_xy=(-1.0, -6.0)))
+
+
+def _numba_frame(frame: Frame, emap: ElevationMap) -> None:
+    cloud = semantic_cloud(frame, frame.ground_truth.class_image, min_depth=MIN_DEPTH, max_depth=MAX_DEPTH)
+    meas = compute_heights(cloud, frame.pose, ROTATION_COV, NOISE, frame.depth_to_color)
+    fuse(emap, meas, PARAMS)
+
+
+def _numpy_frame(frame: Frame, emap: ElevationMap) -> None:
+    pc, pd, labels = numpy_cloud(frame, frame.ground_truth.class_image, MIN_DEPTH, MAX_DEPTH)
+    noise = (NOISE.a, NOISE.b, NOISE.c, NOISE.d, NOISE.e, NOISE.lateral)
+    x, y, h, var = numpy_heights(pc, pd, frame.pose, ROTATION_COV, noise, frame.depth_to_color)
+    geo = emap.geometry
+    numpy_fuse(
+        emap.height, emap.variance, emap.count, emap.class_evidence, geo.origin_xy, geo.resolution,
+        (x, y, h, var, labels), PARAMS.initial_variance, PARAMS.min_variance, PARAMS.max_variance,
+        PARAMS.mahalanobis_threshold, PARAMS.multi_height_noise, PARAMS.class_decay,
+    )  # fmt: skip
+
+
+IMPLEMENTATIONS: dict[str, Callable[[Frame, ElevationMap], None]] = {"numba": _numba_frame, "numpy": _numpy_frame}
+
+
+@pytest.mark.benchmark(timer=time.thread_time)  # CPU time of this thread: robust on the shared 2-core machine
+@pytest.mark.parametrize("case", list(CASES))
+@pytest.mark.parametrize("impl", list(IMPLEMENTATIONS))
+def test_map_stages(benchmark: Any, case: str, impl: str) -> None:
+    scene, intrinsics = CASES[case]
+    frame = scene.frame(intrinsics)
+    emap = _grid()
+    run = IMPLEMENTATIONS[impl]
+    run(frame, emap)  # compile / warm up
+    benchmark.group = f"map stages {case}"
+    points = int(np.count_nonzero((frame.depth >= MIN_DEPTH) & (frame.depth <= MAX_DEPTH)))
+    benchmark.extra_info["points"] = MAP_STAGE_POINTS[case] = points
+    benchmark.pedantic(run, args=(frame, emap), rounds=30 if impl == "numba" else 5, warmup_rounds=1)
+    MAP_STAGE_MEANS[(case, impl)] = benchmark.stats.stats.mean

@@ -1,0 +1,141 @@
+"""Stage 2: the semantic point cloud — depth pixels back-projected, moved into the color frame and labelled.
+
+Back-projection with the depth intrinsics, X = (u−cx)Z/fx, Y = (v−cy)Z/fy, Z = d; the depth-to-color
+extrinsics X' = R·X + b; the projection u' = K_color X' (rounded to the nearest pixel) picks the class pixel.
+Aligned depth is registered to the color image already, so the class pixel is the depth pixel. Points with
+invalid depth (0, nan, outside [min_depth, max_depth]) or that project outside the color image are dropped.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from semcli.errors import InputError
+from semcli.pipeline.frame import CameraIntrinsics, Frame
+from semcli.pipeline.kernels import cloud_kernel
+
+
+@dataclass(frozen=True)
+class SemanticCloud:
+    """Labelled 3D points of one frame."""
+
+    points: np.ndarray
+    """(N, 3) float32 in the color optical frame (semantic_cloud returns a column-major view)."""
+    labels: np.ndarray
+    """(N,) uint8 class ids (semcli.classes.SemanticClass) of the class-image pixel each point falls on."""
+    depth_points: np.ndarray
+    """(N, 3) float32 in the depth optical frame (the noise model's frame); the same array as ``points``
+    when depth is aligned to color."""
+    colors: np.ndarray | None = None
+    """(N, 3) uint8 RGB of the color pixel, when asked for and the frame has color."""
+
+    def __len__(self) -> int:
+        return int(self.points.shape[0])
+
+
+def _fxfycxcy(k: CameraIntrinsics) -> np.ndarray:
+    return np.array([k.fx, k.fy, k.cx, k.cy], np.float64)
+
+
+def semantic_cloud(
+    frame: Frame,
+    class_image: np.ndarray,
+    *,
+    stride: int = 1,
+    min_depth: float = 0.1,
+    max_depth: float = 10.0,
+    with_color: bool = False,
+) -> SemanticCloud:
+    """Label every ``stride``-th depth pixel of ``frame`` with the class image (aligned to the color image).
+
+    ``with_color`` also samples the RGB of each point (for the PLY export).
+    """
+    if stride < 1:
+        raise InputError(f"cloud stride must be >= 1, got {stride}")
+    kc = frame.color_intrinsics
+    if class_image.shape != (kc.height, kc.width):
+        h, w = class_image.shape[:2]
+        raise InputError(f"class image is {w}x{h} but the color stream is {kc.width}x{kc.height}")
+    depth = np.ascontiguousarray(frame.depth, np.float32)
+    if frame.aligned and depth.shape != class_image.shape:
+        raise InputError(
+            f"aligned depth is {depth.shape[1]}x{depth.shape[0]} but the color stream is {kc.width}x{kc.height}"
+        )
+    want_color = with_color and frame.color is not None
+    color = np.ascontiguousarray(frame.color, np.uint8) if want_color else np.zeros((1, 1, 3), np.uint8)
+    capacity = len(range(0, depth.shape[0], stride)) * len(range(0, depth.shape[1], stride))
+    points = np.empty((3, capacity), np.float32)  # x, y, z rows: the height kernels read them as SIMD streams
+    depth_points = points if frame.aligned else np.empty((3, capacity), np.float32)
+    labels = np.empty(capacity, np.uint8)
+    colors = np.empty((capacity if want_color else 1, 3), np.uint8)
+    n = cloud_kernel(
+        depth,
+        _fxfycxcy(frame.depth_intrinsics),
+        np.ascontiguousarray(frame.depth_to_color.rotation, np.float64),
+        np.ascontiguousarray(frame.depth_to_color.translation, np.float64),
+        _fxfycxcy(kc),
+        np.ascontiguousarray(class_image, np.uint8),
+        color,
+        stride,
+        float(min_depth),
+        float(max_depth),
+        frame.aligned,
+        want_color,
+        points,
+        depth_points,
+        labels,
+        colors,
+    )
+    pts = points[:, :n].T
+    return SemanticCloud(
+        pts, labels[:n], pts if frame.aligned else depth_points[:, :n].T, colors[:n] if want_color else None
+    )
+
+
+def write_ply(path: Path, cloud: SemanticCloud, palette: np.ndarray | None = None) -> None:
+    """Write the cloud as a binary little-endian PLY (x y z float, label uchar, red green blue uchar), atomically.
+
+    RGB is the point's color when the cloud has colors, else ``palette[label]`` ((256, 3) uint8), else grey.
+    """
+    n = len(cloud)
+    rec = np.empty(
+        n,
+        dtype=[
+            ("x", "<f4"),
+            ("y", "<f4"),
+            ("z", "<f4"),
+            ("label", "u1"),
+            ("red", "u1"),
+            ("green", "u1"),
+            ("blue", "u1"),
+        ],
+    )
+    rec["x"], rec["y"], rec["z"] = cloud.points[:, 0], cloud.points[:, 1], cloud.points[:, 2]
+    rec["label"] = cloud.labels
+    if cloud.colors is not None:
+        rgb = cloud.colors
+    elif palette is not None:
+        rgb = np.asarray(palette, np.uint8)[cloud.labels]
+    else:
+        rgb = np.full((n, 3), 128, np.uint8)
+    rec["red"], rec["green"], rec["blue"] = rgb[:, 0], rgb[:, 1], rgb[:, 2]
+    header = (
+        "ply\nformat binary_little_endian 1.0\ncomment semcli semantic point cloud, color optical frame, metres\n"
+        f"element vertex {n}\nproperty float x\nproperty float y\nproperty float z\nproperty uchar label\n"
+        "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n"
+    )
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(header.encode("ascii"))
+            f.write(rec.tobytes())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

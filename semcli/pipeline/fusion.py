@@ -1,0 +1,94 @@
+"""Stage 4: per-cell Kalman fusion of heights and decayed semantic evidence into a grid.ElevationMap (in place).
+
+Height (Fankhauser et al. 2014): a 1D Kalman update per cell, ĥ⁺ = (σp² ĥ⁻ + σh² p̃)/(σp² + σh²),
+σh²⁺ = σh² σp²/(σp² + σh²). All the points a cell gets in one frame are first combined exactly — the
+inverse-variance weighted mean p̃ = Σ(p_i/σ_i²)/Σ(1/σ_i²) with σp² = 1/Σ(1/σ_i²) is what sequential scalar
+updates with those points yield, in any order — and then fused with the cell in one update.
+
+- First observation: the cell's prior is N(p̃, initial_variance) — the issue's initial σh² = 0.01 m² (10 cm) — and
+  the frame's measurement is fused into it, so ĥ = p̃ and σh² = 0.01·σp²/(0.01 + σp²).
+- Clamps: σh² is kept in [min_variance, max_variance] after every update.
+- Mahalanobis gate (elevation_mapping, ANYbotics): a frame measurement with (p̃ − ĥ)² > gate²·(σh² + σp²) is not
+  fused. elevation_mapping then, for a measurement from a later scan, adds ``multi_height_noise`` to σh² (policy
+  "inflate"): a lasting change (a person left, a door opened) widens the gate frame by frame until the
+  measurement passes; once σh² has reached max_variance the cell is re-initialised from the measurement, so
+  even a large change is taken within a few frames while a single outlier frame is not. Policy "keep_higher"
+  is elevation_mapping's rule within one scan: a higher measurement re-initialises the cell, a lower one is
+  dropped (for static scenes where overhangs should not erase the top surface).
+- Semantics: every frame in which a cell is observed first multiplies its class evidence by ``class_decay``
+  and then adds one observation split by the class shares of the frame's points in the cell (background
+  points are obstacle evidence; grid.ElevationMap.classes applies the dominance rule). With decay λ, old
+  evidence fades geometrically: a cell seen as person for ever and then as floor becomes ground after
+  ⌈ln(1 − dominance)/ln λ⌉ floor frames (16 for λ = 0.9, dominance 0.8). Cells not observed keep their evidence.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from semcli.pipeline.grid import ElevationMap
+from semcli.pipeline.height import HeightMeasurements
+from semcli.pipeline.kernels import POLICY_INFLATE, POLICY_KEEP_HIGHER, cell_index, fuse_cells
+
+_POLICIES = {"inflate": POLICY_INFLATE, "keep_higher": POLICY_KEEP_HIGHER}
+
+
+@dataclass(frozen=True)
+class FusionParams:
+    """Parameters of the height and semantic fusion (see the module docstring)."""
+
+    initial_variance: float = 0.01
+    """σh² (m²) of a cell's prior at its first observation."""
+    min_variance: float = 1e-6
+    """Lower clamp of σh² (m²): (1 mm)², so a cell never becomes too sure to follow the scene."""
+    max_variance: float = 0.01
+    """Upper clamp of σh² (m²); an "inflate" cell at this variance is re-initialised by a gated measurement."""
+    mahalanobis_threshold: float = 2.5
+    """Gate on |p̃ − ĥ| / sqrt(σh² + σp²) (elevation_mapping's default 2.5); inf disables gating."""
+    outlier_policy: Literal["inflate", "keep_higher"] = "inflate"
+    multi_height_noise: float = 0.003
+    """Variance (m²) added to a cell per gated frame under "inflate"."""
+    class_dominance: float = 0.8
+    """Share of the evidence a class must exceed to be the cell's class (else obstacle)."""
+    class_decay: float = 0.9
+    """Factor on a cell's class evidence per frame in which the cell is observed (1 = plain counts)."""
+
+    def __post_init__(self) -> None:
+        if self.outlier_policy not in _POLICIES:
+            raise ValueError(f"outlier_policy must be one of {sorted(_POLICIES)}, got {self.outlier_policy!r}")
+        if not 0.0 < self.min_variance <= self.max_variance:
+            raise ValueError("need 0 < min_variance <= max_variance")
+        if not 0.0 < self.class_decay <= 1.0:
+            raise ValueError("class_decay must be in (0, 1]")
+
+
+def fuse(emap: ElevationMap, meas: HeightMeasurements, params: FusionParams) -> None:
+    """Fuse one frame's height measurements into ``emap`` in place (height, variance, count, class evidence)."""
+    geo = emap.geometry
+    if len(meas) == 0:
+        return
+    x, y, h, var = (np.ascontiguousarray(a, np.float32) for a in (meas.x, meas.y, meas.height, meas.variance))
+    flat = np.empty(len(meas), np.int32)
+    ox, oy = (float(v) for v in geo.origin_xy)
+    cell_index(x, y, h, var, ox, oy, float(geo.resolution), geo.rows, geo.cols, flat)
+    fuse_cells(
+        flat,
+        h,
+        var,
+        np.ascontiguousarray(meas.labels, np.uint8),
+        emap.height,
+        emap.variance,
+        emap.count,
+        emap.class_evidence,
+        np.empty(geo.rows * geo.cols, np.int32),
+        params.initial_variance,
+        float(np.float32(params.min_variance)),  # the layer is float32: clamp to values it holds exactly
+        float(np.float32(params.max_variance)),
+        params.mahalanobis_threshold,
+        _POLICIES[params.outlier_policy],
+        params.multi_height_noise,
+        params.class_decay,
+    )

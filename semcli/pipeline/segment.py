@@ -1,0 +1,71 @@
+"""Stage 1: a per-pixel class image of the color image, from the session's recorded labels or the model."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from semcli.classes import SemanticClass
+from semcli.errors import InputError
+from semcli.pipeline.frame import Frame
+
+
+class Segmenter(Protocol):
+    """Maps a frame to an (H, W) uint8 image of semcli.classes.SemanticClass ids in the color image."""
+
+    def __call__(self, frame: Frame) -> np.ndarray: ...
+
+
+class RecordedSegmenter:
+    """The labels a synthetic session recorded with each frame (exact ground truth, no model needed)."""
+
+    def __init__(self, session: str | Path = "the session") -> None:
+        self.session = str(session)
+
+    def __call__(self, frame: Frame) -> np.ndarray:
+        if frame.ground_truth is None:
+            raise InputError(
+                f"{self.session}: frame {frame.index} has no recorded labels; use --segmenter model --model CKPT"
+            )
+        return frame.ground_truth.class_image
+
+
+def _class_lut(names: list[str] | tuple[str, ...]) -> np.ndarray:
+    """Lookup from predictor ids (index in ``names`` + 1, 0 background) to SemanticClass ids, by class name."""
+    lut = np.zeros(256, np.uint8)
+    for i, name in enumerate(names):
+        member = SemanticClass.__members__.get(str(name).upper())
+        lut[i + 1] = SemanticClass.BACKGROUND if member is None else member
+    return lut
+
+
+class ModelSegmenter:
+    """The trained YOLACT model (semcli.segmentation.predictor): instance masks flattened to a class image."""
+
+    def __init__(self, checkpoint: Path, score_threshold: float) -> None:
+        if not Path(checkpoint).is_file():
+            raise InputError(f"{checkpoint}: model checkpoint not found")
+        from semcli.segmentation.predictor import Predictor  # torch is imported only when the model is used
+
+        self._predictor: Any = Predictor.from_checkpoint(Path(checkpoint), score_threshold=score_threshold)
+        self._lut = _class_lut(self._predictor.classes)
+
+    def __call__(self, frame: Frame) -> np.ndarray:
+        if frame.color is None:
+            raise InputError(f"frame {frame.index} has no color image; the model segmenter needs color")
+        return self._lut[self._predictor.class_image(frame.color)]
+
+
+def make_segmenter(
+    kind: str, model: Path | None, score_threshold: float, *, session: str | Path = "the session"
+) -> Segmenter:
+    """The segmenter named by ``--segmenter`` ("recorded" or "model"; "model" needs ``--model CKPT``)."""
+    if kind == "recorded":
+        return RecordedSegmenter(session)
+    if kind == "model":
+        if model is None:
+            raise InputError("--segmenter model needs --model CKPT (a checkpoint from 'semcli train')")
+        return ModelSegmenter(model, score_threshold)
+    raise InputError(f"--segmenter: unknown segmenter {kind!r} (choose 'recorded' or 'model')")

@@ -1,0 +1,231 @@
+"""Kalman height fusion and semantic evidence: hand-computed updates, exact analytic maps, the 80% rule, decay."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from map_scenes import StepScene, numpy_fuse
+
+from semcli.classes import UNOBSERVED, SemanticClass
+from semcli.pipeline.cloud import semantic_cloud
+from semcli.pipeline.fusion import FusionParams, fuse
+from semcli.pipeline.grid import ElevationMap, GridGeometry
+from semcli.pipeline.height import HeightMeasurements, SensorNoiseModel, compute_heights
+
+NO_CLAMP = FusionParams(min_variance=1e-12, max_variance=1.0, mahalanobis_threshold=math.inf)
+
+
+def _one_cell() -> ElevationMap:
+    return ElevationMap(GridGeometry(rows=1, cols=1, resolution=0.1, origin_xy=(0.0, 0.0)))
+
+
+def _at_cell(heights: list[float], variances: list[float], labels: list[int] | None = None) -> HeightMeasurements:
+    n = len(heights)
+    lab = [SemanticClass.GROUND] * n if labels is None else labels
+    return HeightMeasurements(
+        np.full(n, 0.05, np.float32),
+        np.full(n, 0.05, np.float32),
+        np.array(heights, np.float32),
+        np.array(variances, np.float32),
+        np.array(lab, np.uint8),
+    )
+
+
+def test_kalman_matches_sequential_scalar_updates() -> None:
+    frames = [([0.10, 0.12, 0.11], [4e-4, 1e-4, 9e-4]), ([0.13, 0.09], [2.5e-4, 1e-4]), ([0.115], [1e-5])]
+    emap = _one_cell()
+    for h, v in frames:
+        fuse(emap, _at_cell(h, v), NO_CLAMP)
+    # by hand: frame 1 from its first point on, then the cell prior N(mean, 0.01), then every later point
+    est, var = float(np.float32(frames[0][0][0])), float(np.float32(frames[0][1][0]))
+    for i, (h, v) in enumerate(frames):
+        for j, (p, s2) in enumerate(zip(np.float32(h), np.float32(v), strict=True)):
+            if i == 0 and j == 0:
+                continue
+            est, var = (s2 * est + var * p) / (s2 + var), var * s2 / (var + s2)
+        if i == 0:
+            var = 0.01 * var / (0.01 + var)
+    assert emap.height[0, 0] == pytest.approx(est, rel=1e-6)
+    assert emap.variance[0, 0] == pytest.approx(var, rel=1e-5)
+    assert emap.count[0, 0] == 6
+
+
+def test_variance_clamps() -> None:
+    params = FusionParams(min_variance=1e-4, max_variance=4e-3, mahalanobis_threshold=math.inf)
+    emap = _one_cell()
+    fuse(emap, _at_cell([0.0], [1.0]), params)  # 0.01 * 1 / 1.01 > max
+    assert emap.variance[0, 0] == pytest.approx(4e-3)
+    for _ in range(5):
+        fuse(emap, _at_cell([0.0] * 10, [1e-4] * 10), params)
+    assert emap.variance[0, 0] == pytest.approx(1e-4)
+
+
+def test_mahalanobis_gate_inflate_rejects_a_single_outlier_frame_and_accepts_a_lasting_change() -> None:
+    params = FusionParams(multi_height_noise=0.003, max_variance=0.01, mahalanobis_threshold=2.5)
+    emap = _one_cell()
+    for _ in range(3):
+        fuse(emap, _at_cell([0.0] * 20, [1e-4] * 20), params)
+    settled = float(emap.variance[0, 0])
+    fuse(emap, _at_cell([0.5] * 20, [1e-4] * 20), params)  # 0.5 m off: gated
+    assert emap.height[0, 0] == pytest.approx(0.0, abs=1e-7)
+    assert emap.variance[0, 0] == pytest.approx(settled + 0.003, rel=1e-5)
+    fuse(emap, _at_cell([0.0] * 20, [1e-4] * 20), params)  # back to the floor: fused with the inflated prior
+    assert abs(emap.height[0, 0]) < 1e-6
+    assert emap.variance[0, 0] < 1e-5
+    # a person (1.7 m) arrives for good: gated while the variance grows, re-initialised once it is at the max
+    heights = []
+    for _ in range(6):
+        fuse(emap, _at_cell([1.7] * 20, [1e-4] * 20), params)
+        heights.append(float(emap.height[0, 0]))
+    assert heights[:4] == pytest.approx([0.0] * 4, abs=1e-6)  # variance 0.003, 0.006, 0.009, 0.01
+    assert heights[4:] == pytest.approx([1.7, 1.7], abs=1e-6)
+
+
+def test_keep_higher_policy() -> None:
+    params = FusionParams(outlier_policy="keep_higher")
+    emap = _one_cell()
+    fuse(emap, _at_cell([0.2] * 5, [1e-4] * 5), params)
+    fuse(emap, _at_cell([0.0] * 5, [1e-4] * 5), params)  # lower surface: dropped
+    assert emap.height[0, 0] == pytest.approx(0.2)
+    fuse(emap, _at_cell([0.5] * 5, [1e-4] * 5), params)  # higher: replaces
+    assert emap.height[0, 0] == pytest.approx(0.5)
+    assert emap.variance[0, 0] == pytest.approx(0.01 * 2e-5 / (0.01 + 2e-5), rel=1e-5)
+
+
+def test_dominance_rule_through_fusion() -> None:
+    geo = GridGeometry(rows=1, cols=4, resolution=1.0, origin_xy=(0.0, 0.0))
+    emap = ElevationMap(geo)
+    g, p, b = SemanticClass.GROUND, SemanticClass.PERSON, SemanticClass.BACKGROUND
+    cells = {0: [g] * 9 + [p], 1: [g] * 8 + [p] * 2, 2: [b] * 9 + [g]}  # 90 %, exactly 80 %, background
+    x = np.concatenate([np.full(len(v), c + 0.5) for c, v in cells.items()]).astype(np.float32)
+    labels = np.concatenate([np.array(v, np.uint8) for v in cells.values()])
+    n = len(x)
+    meas = HeightMeasurements(
+        x, np.full(n, 0.5, np.float32), np.zeros(n, np.float32), np.full(n, 1e-4, np.float32), labels
+    )
+    fuse(emap, meas, FusionParams())
+    assert emap.classes(0.8).tolist() == [[g, SemanticClass.OBSTACLE, SemanticClass.OBSTACLE, UNOBSERVED]]
+    assert emap.classes(0.75).tolist()[0][1] == g
+
+
+def test_person_then_floor_decays_to_ground() -> None:
+    params = FusionParams()
+    lam, dom = params.class_decay, params.class_dominance
+    emap = _one_cell()
+    for _ in range(50):
+        fuse(emap, _at_cell([1.7] * 10, [1e-4] * 10, [SemanticClass.PERSON] * 10), params)
+    assert emap.classes(dom)[0, 0] == SemanticClass.PERSON
+    person = sum(lam**j for j in range(50))
+    # after k floor frames: ground share = S_k / (λ^k·P + S_k) with S_k = Σ_{j<k} λ^j
+    expected_k = next(k for k in range(1, 200) if (s := sum(lam**j for j in range(k))) / (lam**k * person + s) > dom)
+    seen = []
+    for _ in range(expected_k):
+        fuse(emap, _at_cell([0.0] * 10, [1e-4] * 10), params)
+        seen.append(int(emap.classes(dom)[0, 0]))
+    assert seen[-1] == SemanticClass.GROUND and SemanticClass.GROUND not in seen[:-1]
+    assert emap.height[0, 0] == pytest.approx(0.0, abs=1e-6)  # the height followed the floor as well
+
+
+def _scene_map(scene: StepScene, shuffle: bool = False) -> ElevationMap:
+    frame = scene.frame()
+    cloud = semantic_cloud(frame, frame.ground_truth.class_image, max_depth=8.0)
+    meas = compute_heights(cloud, scene.pose(), np.zeros((3, 3)), SensorNoiseModel(), frame.depth_to_color)
+    if shuffle:
+        order = np.random.default_rng(0).permutation(len(meas))
+        meas = HeightMeasurements(*(a[order] for a in (meas.x, meas.y, meas.height, meas.variance, meas.labels)))
+    emap = ElevationMap(GridGeometry(rows=100, cols=120, resolution=0.05, origin_xy=(0.0, -2.5)))
+    fuse(emap, meas, FusionParams())
+    return emap
+
+
+def test_one_step_scene_gives_the_exact_map_in_any_point_order() -> None:
+    scene = StepScene(camera_height=1.0, pitch=0.6, step_x=2.0, step_height=0.15)
+    emap = _scene_map(scene)
+    x, _ = emap.geometry.cell_centres()
+    seen = ~np.isnan(emap.height)
+    floor = seen & (x[None, :] < 2.0 - 0.05)  # whole cells before the riser's column
+    top = seen & (x[None, :] > 2.0 + 0.05)
+    assert floor.sum() > 300 and top.sum() > 300
+    np.testing.assert_allclose(emap.height[floor], 0.0, atol=2e-5)
+    np.testing.assert_allclose(emap.height[top], 0.15, atol=2e-5)
+    classes = emap.classes(0.8)
+    assert np.all(classes[floor] == SemanticClass.GROUND) and np.all(classes[top] == SemanticClass.STAIRS)
+
+    shuffled = _scene_map(scene, shuffle=True)
+    np.testing.assert_allclose(shuffled.height, emap.height, rtol=1e-6, equal_nan=True)
+    np.testing.assert_allclose(shuffled.variance, emap.variance, rtol=1e-5, equal_nan=True)
+    np.testing.assert_array_equal(shuffled.count, emap.count)
+    np.testing.assert_allclose(shuffled.class_evidence, emap.class_evidence, rtol=1e-6)
+
+
+def test_noisy_floor_errors_match_the_fused_variance() -> None:
+    """Single-frame cells: (ĥ − 0)/σh over many cells is standard normal when the variance is right."""
+    scene = StepScene(camera_height=1.0, pitch=0.7)
+    frame = scene.frame()
+    noise = SensorNoiseModel(lateral=0.0)  # the simulation below perturbs depth only
+    rng = np.random.default_rng(5)
+    d = frame.depth
+    frame.depth = np.where(d > 0, d + rng.normal(0, 1, d.shape) * noise.axial_std(d), 0).astype(np.float32)
+    cloud = semantic_cloud(frame, frame.ground_truth.class_image, max_depth=4.0)
+    meas = compute_heights(cloud, scene.pose(), np.zeros((3, 3)), noise, frame.depth_to_color)
+    emap = ElevationMap(GridGeometry(rows=60, cols=60, resolution=0.05, origin_xy=(0.5, -1.5)))
+    fuse(emap, meas, FusionParams(min_variance=1e-12))
+    z = emap.height[emap.count > 0] / np.sqrt(emap.variance[emap.count > 0])
+    assert z.size > 1000
+    # inverse-variance weights computed from noisy depths bias the mean by ~0.1 σ (deeper points weigh less)
+    assert abs(z.mean()) < 0.2 and abs(z.std() - 1.0) < 0.1
+
+
+def test_kernel_matches_numpy_reference_over_frames() -> None:
+    rng = np.random.default_rng(11)
+    params = FusionParams()
+    geo = GridGeometry(rows=30, cols=40, resolution=0.1, origin_xy=(-2.0, -1.5))
+    emap = ElevationMap(geo)
+    ref = [emap.height.copy(), emap.variance.copy(), emap.count.copy(), emap.class_evidence.copy()]
+    for frame in range(6):
+        n = 20000
+        x = rng.uniform(-2.2, 2.2, n).astype(np.float32)  # some points fall outside the grid
+        y = rng.uniform(-1.7, 1.7, n).astype(np.float32)
+        step = 0.4 if frame == 3 else 0.0  # one frame with a gated jump
+        h = (0.1 * x + step + rng.normal(0, 0.01, n)).astype(np.float32)
+        var = rng.uniform(1e-5, 1e-3, n).astype(np.float32)
+        labels = rng.integers(0, 5, n).astype(np.uint8)
+        fuse(emap, HeightMeasurements(x, y, h, var, labels), params)
+        numpy_fuse(
+            *ref, geo.origin_xy, geo.resolution, (x, y, h, var, labels), params.initial_variance,
+            params.min_variance, params.max_variance, params.mahalanobis_threshold, params.multi_height_noise,
+            params.class_decay,
+        )  # fmt: skip
+    np.testing.assert_allclose(emap.height, ref[0], rtol=1e-5, atol=1e-6, equal_nan=True)
+    np.testing.assert_allclose(emap.variance, ref[1], rtol=1e-4, equal_nan=True)
+    np.testing.assert_array_equal(emap.count, ref[2])
+    np.testing.assert_allclose(emap.class_evidence, ref[3], rtol=1e-5)
+
+
+def test_params_are_validated() -> None:
+    with pytest.raises(ValueError, match="outlier_policy"):
+        FusionParams(outlier_policy="newest")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="min_variance"):
+        FusionParams(min_variance=0.1, max_variance=0.01)
+
+
+def test_points_land_in_the_cells_of_grid_geometry() -> None:
+    geo = GridGeometry(rows=7, cols=9, resolution=0.05, origin_xy=(-0.2, 0.1))
+    rng = np.random.default_rng(4)
+    edges_x = -0.2 + 0.05 * rng.integers(-1, 11, 3000)  # many points exactly on or next to cell edges
+    edges_y = 0.1 + 0.05 * rng.integers(-1, 9, 3000)
+    x = (edges_x + rng.choice([-1e-7, 0.0, 1e-7], 3000)).astype(np.float32)
+    y = (edges_y + rng.choice([-1e-7, 0.0, 1e-7], 3000)).astype(np.float32)
+    n = len(x)
+    emap = ElevationMap(geo)
+    fuse(
+        emap,
+        HeightMeasurements(x, y, np.zeros(n, np.float32), np.full(n, 1e-4, np.float32), np.ones(n, np.uint8)),
+        NO_CLAMP,
+    )
+    row, col = geo.cell_of(x, y)
+    inside = (row >= 0) & (row < geo.rows) & (col >= 0) & (col < geo.cols)
+    expected = np.bincount(row[inside] * geo.cols + col[inside], minlength=geo.rows * geo.cols)
+    np.testing.assert_array_equal(emap.count.reshape(-1), expected)
