@@ -1,0 +1,204 @@
+"""Stage 5: write the map and its reports: GeoTIFFs, NPZ, pictures (plots.py), JSON; each file atomically.
+
+GeoTIFFs are north-up: raster row 0 is the map row with the largest y (the map's own row 0 is the smallest y),
+so the transform is rasterio's ``from_origin(x0, y0 + rows·res, res, res)``. The map frame is a local
+engineering frame (x east, y north, metres; no EPSG code): it is written as a LOCAL_CS named after the frame
+and as the tag ``MAP_FRAME``. The NPZ keeps the map's own row order.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rasterio
+from matplotlib.figure import Figure
+from rasterio.crs import CRS
+from rasterio.transform import Affine
+
+from semcli.classes import MAP_CLASSES, TRAVERSABLE, UNOBSERVED
+from semcli.pipeline.grid import ElevationMap, GridGeometry
+from semcli.pipeline.plots import class_colors, height_figure, hex_rgb, profile_figure, profile_line, semantic_figure
+from semcli.pipeline.run import RunResult
+from semcli.session.topics import MAP_FRAME
+
+CLASSES_NODATA = UNOBSERVED
+MAP_BANDS: tuple[tuple[str, str], ...] = (
+    ("elevation", "m"),
+    ("variance", "m^2"),
+    ("count", "measurements"),
+)
+
+
+@contextmanager
+def atomic_path(target: Path) -> Iterator[Path]:
+    """A temporary path beside ``target`` that replaces it when the block succeeds (removed if it fails)."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = target.with_name(f".{target.stem}.partial{target.suffix}")
+    try:
+        yield tmp
+        os.replace(tmp, target)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_json(path: Path, data: Any) -> None:
+    """Pretty JSON, written atomically (non-finite floats become null)."""
+    text = json.dumps(_finite(data), indent=2, default=str)
+    with atomic_path(path) as tmp:
+        tmp.write_text(text + "\n")
+
+
+def _finite(v: Any) -> Any:
+    if isinstance(v, dict):
+        return {k: _finite(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_finite(x) for x in v]
+    if isinstance(v, float | np.floating):
+        return float(v) if np.isfinite(v) else None
+    if isinstance(v, np.integer):
+        return int(v)
+    return v
+
+
+def map_transform(geometry: GridGeometry) -> Affine:
+    """North-up affine transform of the grid: pixel (col, row 0) is the cell row with the largest y."""
+    x0, y0 = geometry.origin_xy
+    res = geometry.resolution
+    return Affine(res, 0.0, x0, 0.0, -res, y0 + geometry.rows * res)
+
+
+def map_crs(frame: str = MAP_FRAME) -> CRS:
+    """The local engineering CRS of the map frame (x east, y north, metres)."""
+    return CRS.from_wkt(f'LOCAL_CS["{frame}",UNIT["metre",1],AXIS["X",EAST],AXIS["Y",NORTH]]')
+
+
+def _common_tags(tags: dict[str, str]) -> dict[str, str]:
+    return {"MAP_FRAME": MAP_FRAME, "ROW_ORDER": "north-up (raster row 0 = largest map y)", **tags}
+
+
+def write_map_tif(path: Path, emap: ElevationMap, tags: dict[str, str]) -> None:
+    """float32 GeoTIFF with elevation, variance and count bands (nodata nan where unobserved)."""
+    g = emap.geometry
+    layers = (emap.height, emap.variance, emap.count.astype(np.float32))
+    data = np.stack([np.flipud(a) for a in layers]).astype(np.float32)
+    profile = {
+        "driver": "GTiff",
+        "width": g.cols,
+        "height": g.rows,
+        "count": len(MAP_BANDS),
+        "dtype": "float32",
+        "crs": map_crs(),
+        "transform": map_transform(g),
+        "nodata": float("nan"),
+        "compress": "deflate",
+    }
+    with atomic_path(path) as tmp, rasterio.open(tmp, "w", **profile) as dst:
+        dst.write(data)
+        for band, (name, unit) in enumerate(MAP_BANDS, start=1):
+            dst.set_band_description(band, name)
+            dst.update_tags(band, UNITS=unit)
+        dst.update_tags(**_common_tags(tags))
+
+
+def save_png(path: Path, fig: Figure) -> None:
+    """A matplotlib figure as PNG, written atomically."""
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", bbox_inches="tight")
+
+
+def write_classes_tif(path: Path, classes: np.ndarray, geometry: GridGeometry, colors: dict[int, str]) -> None:
+    """uint8 GeoTIFF of the class layer with a color table (class id -> color) and nodata 255 (unobserved)."""
+    profile = {
+        "driver": "GTiff",
+        "width": geometry.cols,
+        "height": geometry.rows,
+        "count": 1,
+        "dtype": "uint8",
+        "crs": map_crs(),
+        "transform": map_transform(geometry),
+        "nodata": CLASSES_NODATA,
+        "compress": "deflate",
+    }
+    cmap = {i: (0, 0, 0, 0) for i in range(256)}
+    cmap.update({cid: (*hex_rgb(c), 255) for cid, c in colors.items()})
+    names = {f"CLASS_{int(c)}": c.name.lower() for c in MAP_CLASSES}
+    with atomic_path(path) as tmp, rasterio.open(tmp, "w", **profile) as dst:
+        dst.write(np.flipud(classes).astype(np.uint8), 1)
+        dst.write_colormap(1, cmap)
+        dst.set_band_description(1, "class")
+        dst.update_tags(**_common_tags({**names, f"CLASS_{UNOBSERVED}": "unobserved"}))
+
+
+def write_npz(path: Path, emap: ElevationMap, layers: dict[str, np.ndarray], metadata: dict[str, Any]) -> None:
+    """Every map layer (rows ordered as in the map: row 0 = smallest y), the geometry and the metadata as JSON."""
+    g = emap.geometry
+    arrays = {
+        "height": emap.height,
+        "variance": emap.variance,
+        "count": emap.count,
+        "class_evidence": emap.class_evidence,
+        **layers,
+        "resolution": np.float64(g.resolution),
+        "origin_xy": np.asarray(g.origin_xy, np.float64),
+        "metadata_json": np.asarray(json.dumps(_finite(metadata), default=str)),
+    }
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        np.savez_compressed(f, **arrays)
+
+
+OUTPUT_FILES = (
+    "map.tif",
+    "classes.tif",
+    "map.npz",
+    "height.png",
+    "semantic.png",
+    "profile.png",
+    "timing.json",
+    "report.json",
+)
+
+
+def export_outputs(
+    out_dir: Path,
+    result: RunResult,
+    classes: np.ndarray,
+    *,
+    colors: dict[str, str],
+    config: dict[str, Any],
+    report: dict[str, Any],
+    timing: dict[str, Any],
+    ground_truth: tuple[np.ndarray, np.ndarray] | None = None,
+) -> list[Path]:
+    """Write every build-map output into ``out_dir`` (see OUTPUT_FILES); ``ground_truth`` is the GT height and
+    class grids resampled to the map grid, when the session has them. Returns the paths written."""
+    emap = result.emap
+    g = emap.geometry
+    paths = {name: out_dir / name for name in OUTPUT_FILES}
+    tags = {"CONFIG": json.dumps(config, default=str), "FRAMES_MAPPED": str(result.frames_mapped)}
+    write_map_tif(paths["map.tif"], emap, tags)
+    write_classes_tif(paths["classes.tif"], classes, g, class_colors(colors))
+    layers = {
+        "classes": classes,
+        "traversable": np.isin(classes, [int(c) for c in TRAVERSABLE]),
+        "trajectory": result.trajectory,
+    }
+    if ground_truth is not None:
+        layers["ground_truth_height"], layers["ground_truth_classes"] = ground_truth
+    write_npz(paths["map.npz"], emap, layers, {"config": config, "report": report})
+    path_xy = result.trajectory[:, :2]
+    save_png(paths["height.png"], height_figure(emap, path_xy))
+    save_png(paths["semantic.png"], semantic_figure(classes, g, colors, path_xy))
+    start, end = profile_line(path_xy, result.view_xy)
+    gt_height = None if ground_truth is None else ground_truth[0]
+    save_png(paths["profile.png"], profile_figure(emap, start, end, gt_height))
+    profile = {"start_xy": start.tolist(), "end_xy": end.tolist()}
+    write_json(paths["timing.json"], timing)
+    written = [str(p) for p in paths.values()]
+    write_json(paths["report.json"], {**report, "profile_line": profile, "outputs": written})
+    return list(paths.values())

@@ -1,0 +1,249 @@
+"""The staged mapping runner shared by build-map and the benchmarks: segment → cloud → height → fusion per frame.
+
+Each stage's wall time is measured per frame (``time.perf_counter_ns``). Frames without a pose (no /tf
+for them, or no IMU sample yet with ``pose: imu``) are skipped and counted; a run in which no frame had a
+pose is an InputError. The map grid is placed at the first posed frame (``map.center: auto``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import Counter
+from collections.abc import Callable, Iterable
+from contextlib import nullcontext
+from dataclasses import dataclass, replace
+
+import numpy as np
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    ProgressColumn,
+    Task,
+    TextColumn,
+    TimeRemainingColumn,
+)
+from rich.text import Text
+
+from semcli.config import BuildMapConfig, FusionConfig, MapConfig, PoseConfig, SensorConfig
+from semcli.errors import InputError
+from semcli.pipeline.cloud import SemanticCloud, semantic_cloud
+from semcli.pipeline.frame import Frame, RigidTransform
+from semcli.pipeline.fusion import FusionParams, fuse
+from semcli.pipeline.grid import ElevationMap, GridGeometry
+from semcli.pipeline.height import SensorNoiseModel, compute_heights
+from semcli.pipeline.pose import gravity_pose, static_pose
+from semcli.pipeline.segment import Segmenter
+from semcli.pipeline.timing import STAGES
+
+SKIP_NO_POSE = "no pose on /tf"
+SKIP_NO_IMU = "no IMU sample yet"
+SKIP_NO_COLOR = "no color image for the model segmenter"
+
+
+def noise_model(cfg: SensorConfig) -> SensorNoiseModel:
+    """The D455 noise model with the values the config sets (null keeps the default)."""
+    return replace(SensorNoiseModel(), **{k: v for k, v in cfg.model_dump().items() if v is not None})
+
+
+def fusion_params(cfg: FusionConfig) -> FusionParams:
+    """Fusion parameters with the values the config sets (null keeps the default)."""
+    try:
+        return replace(FusionParams(), **{k: v for k, v in cfg.model_dump().items() if v is not None})
+    except ValueError as exc:
+        raise InputError(f"config fusion: {exc}") from exc
+
+
+def rotation_covariance(cfg: PoseConfig) -> np.ndarray:
+    """Isotropic 3x3 covariance (rad²) of the pose rotation from ``pose.rotation_std_deg``."""
+    return np.eye(3) * math.radians(cfg.rotation_std_deg) ** 2
+
+
+def horizontal_view(pose: RigidTransform) -> np.ndarray:
+    """Unit xy direction of the camera's optical axis in the map frame ((1, 0) when looking straight down)."""
+    f = np.asarray(pose.rotation, float)[:2, 2]
+    n = float(np.linalg.norm(f))
+    return f / n if n > 1e-6 else np.array([1.0, 0.0])
+
+
+def map_geometry(cfg: MapConfig, first_pose: RigidTransform) -> GridGeometry:
+    """The grid of ``cfg``; ``center: auto`` puts the centre a quarter of the smaller side ahead of the first
+    camera along its view. The origin is snapped to a multiple of the resolution."""
+    res = cfg.resolution
+    cols, rows = (round(s / res) for s in cfg.size)
+    if cfg.center == "auto":
+        ahead = min(cfg.size) / 4
+        centre = np.asarray(first_pose.translation, float)[:2] + ahead * horizontal_view(first_pose)
+    else:
+        centre = np.asarray(cfg.center, float)
+    origin = np.round((centre - 0.5 * res * np.array([cols, rows])) / res) * res
+    return GridGeometry(rows=rows, cols=cols, resolution=res, origin_xy=(float(origin[0]), float(origin[1])))
+
+
+class PoseSource:
+    """T_map_color per frame from the configured source (tf, static or imu)."""
+
+    def __init__(self, cfg: PoseConfig) -> None:
+        self.cfg = cfg
+        self._static = static_pose(cfg.height, math.radians(cfg.pitch_deg), math.radians(cfg.roll_deg))
+        self._last_imu_pose: RigidTransform | None = None
+
+    def __call__(self, frame: Frame) -> tuple[RigidTransform | None, str]:
+        """The frame's pose, or None and the reason it has none."""
+        if self.cfg.source == "static":
+            return self._static, ""
+        if self.cfg.source == "tf":
+            return frame.pose, SKIP_NO_POSE
+        if frame.imu:
+            self._last_imu_pose = gravity_pose(frame.imu, self.cfg.height)
+        return self._last_imu_pose, SKIP_NO_IMU
+
+
+@dataclass
+class RunResult:
+    """The fused map, per-frame stage durations and what happened to the frames."""
+
+    emap: ElevationMap
+    fusion: FusionParams
+    noise: SensorNoiseModel
+    durations_ns: np.ndarray
+    """(frames mapped, len(STAGES)) int64 wall time of each stage per frame."""
+    read_ns: np.ndarray
+    """(frames mapped,) int64 time spent reading and decoding each mapped frame from the source (not a stage)."""
+    frames_read: int
+    frames_mapped: int
+    skipped: dict[str, int]
+    points: int
+    """Height measurements fused over the run."""
+    trajectory: np.ndarray
+    """(frames mapped, 3) camera positions in the map frame."""
+    view_xy: np.ndarray
+    """(frames mapped, 2) horizontal viewing directions."""
+
+
+class _RateColumn(ProgressColumn):
+    """Frames per second of the progress task."""
+
+    def render(self, task: Task) -> Text:
+        speed = task.finished_speed or task.speed
+        return Text(f"{speed:5.1f} Hz" if speed else "  -- Hz", style="progress.data.speed")
+
+
+def progress_bar(console: Console) -> Progress:
+    """The run's progress bar: frames done / total, rate in Hz and time left."""
+    return Progress(
+        TextColumn("[bold]mapping"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        _RateColumn(),
+        TextColumn("eta"),
+        TimeRemainingColumn(),
+        console=console,
+        transient=False,
+    )
+
+
+def _expected(total_frames: int | None, cfg: BuildMapConfig) -> int | None:
+    """How many frames the run will read (for the progress bar), when the source's length is known."""
+    if total_frames is None:
+        return None
+    n = -(-total_frames // cfg.frames.step)
+    return n if cfg.frames.max is None else min(n, cfg.frames.max)
+
+
+def _selected(frames: Iterable[Frame], step: int, limit: int | None) -> Iterable[Frame]:
+    taken = 0
+    for k, frame in enumerate(frames):
+        if limit is not None and taken >= limit:
+            return
+        if k % step == 0:
+            taken += 1
+            yield frame
+
+
+def run_pipeline(
+    frames: Iterable[Frame],
+    cfg: BuildMapConfig,
+    segmenter: Segmenter,
+    *,
+    total_frames: int | None = None,
+    session: str = "the session",
+    console: Console | None = None,
+    on_cloud: Callable[[Frame, SemanticCloud], None] | None = None,
+    needs_color: bool = False,
+) -> RunResult:
+    """Map ``frames`` with ``cfg``: every selected frame through the four timed stages into one ElevationMap.
+
+    ``console`` shows a progress bar; ``on_cloud`` receives each frame's cloud outside the timed stages;
+    ``needs_color`` (a model segmenter) skips and counts depth frames that came without a color image.
+    """
+    noise, fusion = noise_model(cfg.sensor), fusion_params(cfg.fusion)
+    rot_cov = rotation_covariance(cfg.pose)
+    poses = PoseSource(cfg.pose)
+    c = cfg.cloud
+    emap: ElevationMap | None = None
+    rows: list[list[int]] = []
+    read_ns: list[int] = []
+    skipped: Counter[str] = Counter()
+    trajectory: list[np.ndarray] = []
+    views: list[np.ndarray] = []
+    read = points = 0
+    progress = progress_bar(console) if console is not None else None
+    task = progress.add_task("map", total=_expected(total_frames, cfg)) if progress is not None else None
+    clock = time.perf_counter_ns
+    selected = iter(_selected(frames, cfg.frames.step, cfg.frames.max))
+    with progress if progress is not None else nullcontext():
+        while True:
+            t_read = clock()
+            frame = next(selected, None)
+            t_read = clock() - t_read
+            if frame is None:
+                break
+            read += 1
+            if progress is not None and task is not None:
+                progress.advance(task)
+            pose, reason = poses(frame)
+            if pose is None:
+                skipped[reason] += 1
+                continue
+            if needs_color and frame.color is None:
+                skipped[SKIP_NO_COLOR] += 1
+                continue
+            if emap is None:
+                emap = ElevationMap(map_geometry(cfg.map, pose))
+            t0 = clock()
+            class_image = segmenter(frame)
+            t1 = clock()
+            cloud = semantic_cloud(frame, class_image, stride=c.stride, min_depth=c.min_depth, max_depth=c.max_depth)
+            t2 = clock()
+            meas = compute_heights(cloud, pose, rot_cov, noise, frame.depth_to_color)
+            t3 = clock()
+            fuse(emap, meas, fusion)
+            t4 = clock()
+            rows.append([t1 - t0, t2 - t1, t3 - t2, t4 - t3])
+            read_ns.append(t_read)
+            points += len(meas)
+            trajectory.append(np.asarray(pose.translation, float))
+            views.append(horizontal_view(pose))
+            if on_cloud is not None:
+                on_cloud(frame, cloud)
+    if emap is None:
+        if read == 0:
+            raise InputError(f"{session}: no frames to map")
+        hint = " (use --pose static or --pose imu)" if SKIP_NO_POSE in skipped else ""
+        raise InputError(f"{session}: none of its {read} frames could be mapped ({', '.join(skipped)}){hint}")
+    return RunResult(
+        emap=emap,
+        fusion=fusion,
+        noise=noise,
+        durations_ns=np.asarray(rows, np.int64).reshape(-1, len(STAGES)),
+        read_ns=np.asarray(read_ns, np.int64),
+        frames_read=read,
+        frames_mapped=len(rows),
+        skipped=dict(skipped),
+        points=points,
+        trajectory=np.asarray(trajectory, float).reshape(-1, 3),
+        view_xy=np.asarray(views, float).reshape(-1, 2),
+    )

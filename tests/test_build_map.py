@@ -1,0 +1,262 @@
+"""build-map: the staged runner on analytic frames, and the command end to end (sample session, RealSense bag)."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rasterio
+import yaml
+
+from semcli.classes import SemanticClass
+from semcli.cli import main
+from semcli.config import REPO_ROOT, load_build_map_config
+from semcli.errors import InputError
+from semcli.pipeline.export import OUTPUT_FILES
+from semcli.pipeline.frame import CameraIntrinsics, Frame, FrameGroundTruth, ImuSample, RigidTransform
+from semcli.pipeline.run import SKIP_NO_COLOR, SKIP_NO_IMU, SKIP_NO_POSE, map_geometry, run_pipeline
+from semcli.pipeline.segment import RecordedSegmenter
+from semcli.pipeline.timing import STAGES
+
+H, PITCH, STEP_X, RISER = 1.0, math.radians(40.0), 2.0, 0.15
+K = CameraIntrinsics(width=320, height=240, fx=200.0, fy=200.0, cx=159.5, cy=119.5)
+
+
+def _rotation() -> np.ndarray:
+    """R_map_color of a camera looking along +x, pitched down: columns are the optical axes in the map frame."""
+    x_opt = np.array([0.0, -1.0, 0.0])
+    z_opt = np.array([math.cos(PITCH), 0.0, -math.sin(PITCH)])
+    return np.column_stack([x_opt, np.cross(z_opt, x_opt), z_opt])
+
+
+def _render(pose: RigidTransform) -> tuple[np.ndarray, np.ndarray]:
+    """Exact depth and labels of a floor (z = 0) with one 15 cm step up at x = 2 m, by ray casting."""
+    u, v = np.meshgrid(np.arange(K.width), np.arange(K.height))
+    rays = np.stack([(u - K.cx) / K.fx, (v - K.cy) / K.fy, np.ones(u.shape)], axis=-1) @ pose.rotation.T
+    c = pose.translation
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_floor = -c[2] / rays[..., 2]
+        t_riser = (STEP_X - c[0]) / rays[..., 0]
+        t_tread = (RISER - c[2]) / rays[..., 2]
+    on_floor = (t_floor > 0) & (c[0] + t_floor * rays[..., 0] < STEP_X)
+    z_riser = c[2] + t_riser * rays[..., 2]
+    on_riser = ~on_floor & (t_riser > 0) & (z_riser >= 0) & (z_riser < RISER)
+    on_tread = ~on_floor & ~on_riser & (t_tread > 0)
+    depth = np.select([on_floor, on_riser, on_tread], [t_floor, t_riser, t_tread], 0.0).astype(np.float32)
+    labels = np.where(on_floor, SemanticClass.GROUND, SemanticClass.STAIRS).astype(np.uint8)
+    return depth, labels
+
+
+def _frames(poses: list[RigidTransform | None]) -> list[Frame]:
+    frames = []
+    for i, pose in enumerate(poses):
+        depth, labels = _render(pose or RigidTransform(_rotation(), np.array([0.0, 0.0, H])))
+        frames.append(
+            Frame(
+                index=i,
+                stamp_ns=i * 66_000_000,
+                depth=depth,
+                depth_intrinsics=K,
+                color=None,
+                color_intrinsics=K,
+                depth_to_color=RigidTransform.identity(),
+                aligned=True,
+                pose=pose,
+                ground_truth=FrameGroundTruth(labels, np.zeros(labels.shape, np.uint16)),
+            )
+        )
+    return frames
+
+
+def _config(**pose: object):
+    overrides = {
+        "map": {"size": [6.0, 6.0], "resolution": 0.05, "center": [2.5, 0.0]},
+        "cloud": {"min_depth": 0.1, "max_depth": 8.0},
+        "pose": {"height": H, "pitch_deg": 40.0, "roll_deg": 0.0, **pose},
+    }
+    return load_build_map_config(overrides=overrides)
+
+
+def _check_step_map(result) -> None:
+    emap = result.emap
+    xs, ys = emap.geometry.cell_centres()
+    near = np.abs(ys) < 0.5
+    floor = near[:, None] & ((xs > 0.8) & (xs < STEP_X - 0.1))[None, :]
+    tread = near[:, None] & ((xs > STEP_X + 0.1) & (xs < 3.0))[None, :]
+    assert floor.sum() > 200 and tread.sum() > 100
+    assert np.all(emap.count[floor] > 0) and np.all(emap.count[tread] > 0)
+    np.testing.assert_allclose(emap.height[floor], 0.0, atol=1e-4)
+    np.testing.assert_allclose(emap.height[tread], RISER, atol=1e-4)
+    classes = emap.classes(result.fusion.class_dominance)
+    assert np.all(classes[floor] == SemanticClass.GROUND)
+    assert np.all(classes[tread] == SemanticClass.STAIRS)
+    assert result.durations_ns.shape == (result.frames_mapped, len(STAGES))
+    assert np.all(result.durations_ns > 0)
+
+
+def test_runner_maps_a_step_from_tf_poses_and_skips_frames_without() -> None:
+    pose = RigidTransform(_rotation(), np.array([0.0, 0.0, H]))
+    frames = _frames([pose, None, pose, pose])
+    result = run_pipeline(frames, _config(source="tf"), RecordedSegmenter())
+    assert (result.frames_read, result.frames_mapped) == (4, 3)
+    assert result.skipped == {SKIP_NO_POSE: 1}
+    np.testing.assert_allclose(result.trajectory, [[0.0, 0.0, H]] * 3)
+    _check_step_map(result)
+
+
+def test_static_pose_gives_the_same_map() -> None:
+    result = run_pipeline(_frames([None, None]), _config(source="static"), RecordedSegmenter())
+    assert result.frames_mapped == 2 and result.skipped == {}
+    _check_step_map(result)
+
+
+def test_imu_pose_from_gravity_gives_the_same_map() -> None:
+    """At rest the accelerometer reads +g along map z; expressed in the color optical frame that is R^T (0, 0, g)."""
+    frames = _frames([None, None, None])
+    gravity = _rotation().T @ np.array([0.0, 0.0, 9.81])
+    for f in frames[1:]:
+        f.imu = [ImuSample(f.stamp_ns - k * 5_000_000, gravity, np.zeros(3)) for k in range(3)]
+    result = run_pipeline(frames, _config(source="imu", pitch_deg=0.0), RecordedSegmenter())
+    assert result.skipped == {SKIP_NO_IMU: 1} and result.frames_mapped == 2
+    _check_step_map(result)
+
+
+def test_frame_step_and_limit_and_no_pose_error() -> None:
+    pose = RigidTransform(_rotation(), np.array([0.0, 0.0, H]))
+    cfg = load_build_map_config(overrides={"frames": {"step": 2, "max": 2}, "map": {"resolution": 0.1}})
+    result = run_pipeline(_frames([pose] * 5), cfg, RecordedSegmenter())
+    assert (result.frames_read, result.frames_mapped) == (2, 2)
+    no_pose = r"s\.mcap: none of its 2 frames could be mapped \(no pose on /tf\) \(use --pose static"
+    with pytest.raises(InputError, match=no_pose):
+        run_pipeline(_frames([None, None]), _config(source="tf"), RecordedSegmenter(), session="s.mcap")
+
+
+def test_auto_map_centre_lies_ahead_of_the_first_camera() -> None:
+    cfg = load_build_map_config(overrides={"map": {"size": [6.0, 4.0], "resolution": 0.05, "center": "auto"}})
+    g = map_geometry(cfg.map, RigidTransform(_rotation(), np.array([1.0, 2.0, H])))
+    assert (g.rows, g.cols) == (80, 120)
+    # a quarter of the smaller side (1 m) ahead along +x: centre (2, 2) -> origin (2 - 3, 2 - 2)
+    assert g.origin_xy == pytest.approx((-1.0, 0.0))
+
+
+# The command ---------------------------------------------------------------------------------------------
+
+
+def _main(*args: str) -> int:
+    """Run the console script's entry point in-process with ``args``; its exit status."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(sys, "argv", ["semcli", *args])
+        try:
+            main()
+        except SystemExit as exc:
+            return int(exc.code or 0)
+    return 0
+
+
+def _semcli(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str, str]:
+    """(exit status, stdout, stderr) of ``semcli ARGS``."""
+    capsys.readouterr()
+    code = _main(*args)
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def _one_line_error(result: tuple[int, str, str], *needles: str) -> None:
+    code, _, err = result
+    assert code == 1, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("error:")
+    for n in needles:
+        assert n in lines[0]
+
+
+def test_bad_input_is_one_line_exit_1(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    run = lambda *a: _semcli(capsys, "build-map", *a)  # noqa: E731
+    _one_line_error(run(str(tmp_path / "missing.mcap")), "missing.mcap", "not found")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("fusion:\n  class_dominance: 2\n")
+    session = tmp_path / "s.mcap"
+    session.write_bytes(b"not a recording")
+    _one_line_error(run(str(session), "--config", str(bad)), "bad.yaml: fusion.class_dominance:")
+    _one_line_error(run(str(session), "--set", "map.sise=3"), "map.sise: unknown key")
+    _one_line_error(run(str(session), "--pose", "gps"), "pose.source")
+    _one_line_error(run(str(session)), "s.mcap")
+
+
+@pytest.fixture(scope="module")
+def random_checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """An untrained, small YOLACT checkpoint: enough to drive the model segmenter through the pipeline."""
+    torch = pytest.importorskip("torch")
+    from semcli.segmentation.config import load_model_config
+    from semcli.segmentation.yolact import build_model
+
+    cfg = load_model_config("yolact_res2net_lite").model_copy(update={"input_size": 128})
+    torch.manual_seed(0)
+    model = build_model(cfg, 4)
+    path = tmp_path_factory.mktemp("ckpt") / "random.pt"
+    classes = ["ground", "stairs", "person", "door"]
+    torch.save({"model": model.state_dict(), "model_config": cfg.model_dump(mode="json"), "classes": classes}, path)
+    return path
+
+
+def test_realsense_bag_with_a_static_pose(
+    realsense_bag: Path, random_checkpoint: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "rs"
+    args = ["--pose", "static", "--set", "pose.height=0.8", "--segmenter", "model", "--model", str(random_checkpoint)]
+    code, stdout, err = _semcli(capsys, "build-map", str(realsense_bag), *args, "--out", str(out), "--ply")
+    assert code == 0, err
+    assert "Update rate" in stdout
+    for name in OUTPUT_FILES:
+        assert (out / name).is_file(), name
+    report = json.loads((out / "report.json").read_text())
+    # 2 depth frames, 1 color frame: the depth frame without color cannot be segmented by the model.
+    assert report["frames"]["read"] == 2 and report["frames"]["mapped"] == 1
+    assert report["frames"]["skipped"] == {SKIP_NO_COLOR: 1}
+    assert report["accuracy"] is None and report["coverage"]["observed_cells"] > 1000
+    with rasterio.open(out / "map.tif") as ds:
+        count = ds.read(3)
+        assert count.sum() > 0 and ds.descriptions[0] == "elevation"
+    with rasterio.open(out / "classes.tif") as ds:
+        assert set(np.unique(ds.read(1))) <= {1, 2, 3, 4, 5, 255}
+    timing = json.loads((out / "timing.json").read_text())
+    assert timing["frames"] == 1 and set(timing["stages"]) == set(STAGES)
+    import open3d as o3d
+
+    cloud = o3d.io.read_point_cloud(str(out / "clouds" / "frame_000000.ply"))
+    assert len(cloud.points) > 10_000
+
+
+SAMPLE_SESSION = REPO_ROOT / "sample_data" / "session.mcap"
+
+
+@pytest.fixture(scope="module")
+def sample_map(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The shipped sample session mapped once with its recorded labels (the default command, like `make demo`)."""
+    if not SAMPLE_SESSION.is_file():
+        pytest.skip(f"sample session not found at {SAMPLE_SESSION} (make sample-data)")
+    out = tmp_path_factory.mktemp("sample") / "map"
+    assert _main("build-map", "--segmenter", "recorded", "--out", str(out), "--quiet") == 0
+    return out
+
+
+def test_sample_session_meets_the_accuracy_targets(sample_map: Path) -> None:
+    targets = yaml.safe_load((REPO_ROOT / "configs" / "targets.yaml").read_text())["sample_session"]
+    report = json.loads((sample_map / "report.json").read_text())
+    acc = report["accuracy"]
+    assert acc is not None, "the sample session carries ground truth"
+    assert acc["floor"]["cells"] > 1000 and acc["tread"]["cells"] > 300
+    assert acc["floor"]["mean_abs_m"] <= targets["floor_height_mae_m"]
+    assert acc["tread"]["mean_abs_m"] <= targets["tread_height_mae_m"]
+    assert acc["semantic_accuracy"] >= targets["semantic_cell_accuracy"]
+    assert report["frames"]["mapped"] == report["frames"]["in_session"]
+    for name in OUTPUT_FILES:
+        assert (sample_map / name).is_file(), name

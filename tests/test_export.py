@@ -1,0 +1,158 @@
+"""Export: GeoTIFFs read back with rasterio (values, transform, nodata, descriptions, color table), NPZ, pictures."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rasterio
+from PIL import Image
+
+from semcli.classes import UNOBSERVED, SemanticClass
+from semcli.pipeline.export import (
+    OUTPUT_FILES,
+    atomic_path,
+    export_outputs,
+    write_classes_tif,
+    write_map_tif,
+)
+from semcli.pipeline.fusion import FusionParams
+from semcli.pipeline.grid import ElevationMap, GridGeometry
+from semcli.pipeline.height import SensorNoiseModel
+from semcli.pipeline.run import RunResult
+
+GEOMETRY = GridGeometry(rows=4, cols=6, resolution=0.5, origin_xy=(-1.0, 2.0))
+COLORS = {"ground": "#101010", "stairs": "#2040ff", "person": "#ff0000", "door": "#00ff00", "obstacle": "#ffa500"}
+
+
+def _hand_map() -> ElevationMap:
+    """Row i, col j holds height 10 i + j (m), variance (i + 1) mm², count 3 j; cell (0, 0) and (3, 5) unobserved."""
+    emap = ElevationMap(GEOMETRY)
+    i, j = np.mgrid[0:4, 0:6]
+    emap.height[:] = 10 * i + j
+    emap.variance[:] = (i + 1) * 1e-6
+    emap.count[:] = 3 * j + 1
+    for r, c in ((0, 0), (3, 5)):
+        emap.height[r, c] = emap.variance[r, c] = np.nan
+        emap.count[r, c] = 0
+    return emap
+
+
+def _centre(i: int, j: int) -> tuple[float, float]:
+    return -1.0 + (j + 0.5) * 0.5, 2.0 + (i + 0.5) * 0.5
+
+
+def test_map_geotiff_reads_back(tmp_path: Path) -> None:
+    emap = _hand_map()
+    path = tmp_path / "map.tif"
+    write_map_tif(path, emap, {"CONFIG": json.dumps({"a": 1})})
+    with rasterio.open(path) as ds:
+        assert (ds.count, ds.width, ds.height) == (3, 6, 4)
+        assert ds.dtypes == ("float32",) * 3
+        assert ds.descriptions == ("elevation", "variance", "count")
+        assert np.isnan(ds.nodata)
+        assert ds.res == (0.5, 0.5)
+        # North-up: the upper-left corner is (x0, y0 + rows * res).
+        assert ds.xy(0, 0, offset="ul") == pytest.approx((-1.0, 4.0))
+        assert ds.bounds == pytest.approx((-1.0, 2.0, 2.0, 4.0))
+        assert 'LOCAL_CS["map"' in ds.crs.to_wkt()
+        tags = ds.tags()
+        assert tags["MAP_FRAME"] == "map" and json.loads(tags["CONFIG"]) == {"a": 1}
+        assert ds.tags(1)["UNITS"] == "m"
+        elevation, variance, count = ds.read(1), ds.read(2), ds.read(3)
+        mask = ds.read_masks(1)
+        for i in range(4):
+            for j in range(6):
+                r, c = ds.index(*_centre(i, j))
+                if (i, j) in ((0, 0), (3, 5)):
+                    assert np.isnan(elevation[r, c]) and mask[r, c] == 0
+                    assert count[r, c] == 0
+                    continue
+                assert elevation[r, c] == 10 * i + j
+                assert variance[r, c] == pytest.approx((i + 1) * 1e-6)
+                assert count[r, c] == 3 * j + 1
+                assert mask[r, c] == 255
+
+
+def test_classes_geotiff_color_table_and_nodata(tmp_path: Path) -> None:
+    classes = np.full((4, 6), UNOBSERVED, np.uint8)
+    classes[0, :] = SemanticClass.GROUND
+    classes[2, 3] = SemanticClass.STAIRS
+    classes[3, 0] = SemanticClass.PERSON
+    path = tmp_path / "classes.tif"
+    by_id = {1: COLORS["ground"], 2: COLORS["stairs"], 3: COLORS["person"], 4: COLORS["door"], 5: COLORS["obstacle"]}
+    write_classes_tif(path, classes, GEOMETRY, by_id)
+    with rasterio.open(path) as ds:
+        assert ds.dtypes == ("uint8",) and ds.nodata == 255
+        cmap = ds.colormap(1)
+        assert cmap[2] == (0x20, 0x40, 0xFF, 255)
+        assert cmap[1] == (0x10, 0x10, 0x10, 255)
+        assert cmap[5] == (0xFF, 0xA5, 0x00, 255)
+        band = ds.read(1)
+        assert band[ds.index(*_centre(2, 3))] == SemanticClass.STAIRS
+        assert band[ds.index(*_centre(3, 0))] == SemanticClass.PERSON
+        assert band[ds.index(*_centre(0, 4))] == SemanticClass.GROUND
+        assert band[ds.index(*_centre(1, 1))] == 255
+        assert ds.tags()["CLASS_2"] == "stairs"
+
+
+def test_atomic_path_keeps_old_file_on_failure(tmp_path: Path) -> None:
+    target = tmp_path / "report.json"
+    target.write_text("old")
+    with pytest.raises(RuntimeError), atomic_path(target) as tmp:
+        tmp.write_text("half")
+        raise RuntimeError("boom")
+    assert target.read_text() == "old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["report.json"]
+
+
+def test_export_outputs_writes_every_file(tmp_path: Path) -> None:
+    emap = _hand_map()
+    classes = np.full((4, 6), SemanticClass.GROUND, np.uint8)
+    classes[:, 4:] = SemanticClass.STAIRS
+    classes[0, 0] = UNOBSERVED
+    result = RunResult(
+        emap=emap,
+        fusion=FusionParams(),
+        noise=SensorNoiseModel(),
+        durations_ns=np.ones((2, 4), np.int64),
+        read_ns=np.ones(2, np.int64),
+        frames_read=3,
+        frames_mapped=2,
+        skipped={"no pose on /tf": 1},
+        points=100,
+        trajectory=np.array([[-0.8, 2.5, 0.5], [1.2, 2.5, 0.5]]),
+        view_xy=np.array([[1.0, 0.0], [1.0, 0.0]]),
+    )
+    gt_h = np.zeros((4, 6), np.float32)
+    out = tmp_path / "out"
+    written = export_outputs(
+        out,
+        result,
+        classes,
+        colors=COLORS,
+        config={"map": {"resolution": 0.5}},
+        report={"frames": {"mapped": 2}},
+        timing={"frames": 2},
+        ground_truth=(gt_h, classes),
+    )
+    assert sorted(p.name for p in written) == sorted(OUTPUT_FILES)
+    assert sorted(p.name for p in out.iterdir()) == sorted(OUTPUT_FILES)  # no partial files left behind
+    for name in ("height.png", "semantic.png", "profile.png"):
+        with Image.open(out / name) as im:
+            assert im.format == "PNG" and im.width > 200
+    npz = np.load(out / "map.npz")
+    np.testing.assert_array_equal(npz["height"], emap.height)
+    np.testing.assert_array_equal(npz["classes"], classes)
+    np.testing.assert_array_equal(npz["traversable"], classes != UNOBSERVED)
+    assert npz["resolution"] == 0.5 and tuple(npz["origin_xy"]) == (-1.0, 2.0)
+    assert json.loads(str(npz["metadata_json"]))["config"]["map"]["resolution"] == 0.5
+    report = json.loads((out / "report.json").read_text())
+    assert report["frames"]["mapped"] == 2
+    # The profile follows the camera path (along +x at y = 2.5), extended beyond its end.
+    assert report["profile_line"]["start_xy"] == [-0.8, 2.5]
+    assert report["profile_line"]["end_xy"][1] == pytest.approx(2.5)
+    assert report["profile_line"]["end_xy"][0] > 1.2
+    assert json.loads((out / "timing.json").read_text()) == {"frames": 2}
