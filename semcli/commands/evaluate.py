@@ -1,8 +1,62 @@
-"""`semcli eval`."""
+"""`semcli eval`: mask and box COCO AP of a checkpoint on a data-set split, plus inference speed."""
 
-from semcli.errors import NotBuiltError
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+import typer
+
+from semcli.errors import InputError
+from semcli.segmentation.data import CocoSegmentation
+from semcli.segmentation.evaluation import evaluate, metrics_table, speed_summary, wide_console, write_report
+from semcli.segmentation.predictor import Predictor
+
+MODEL = typer.Option(..., "--model", help="Checkpoint (best.pt / last.pt / segmenter.pt).")
+DATA = typer.Option(..., "--data", help="COCO-format data set folder.")
+SPLIT = typer.Option("test", "--split", help="Split to evaluate (annotations/instances_{split}[2017].json).")
+OUT = typer.Option(None, "--out", help="Report folder (default: eval_<split> beside the checkpoint).")
+SCORE = typer.Option(0.05, "--score-threshold", help="Lowest detection score kept (COCO-style evaluation: low).")
+WARMUP = typer.Option(3, "--warmup", min=0, help="Untimed warm-up runs before timing.")
+DEVICE = typer.Option("cpu", "--device", help="cpu or cuda[:N].")
+THREADS = typer.Option(None, "--threads", help="torch CPU threads (default: torch's).")
 
 
-def command() -> None:
-    """Not built yet."""
-    raise NotBuiltError("'semcli eval' is not built yet")
+def command(
+    model: Path = MODEL,
+    data: Path = DATA,
+    split: str = SPLIT,
+    out: Path = OUT,
+    score_threshold: float = SCORE,
+    warmup: int = WARMUP,
+    device: str = DEVICE,
+    threads: int = THREADS,
+) -> None:
+    """Evaluate a segmentation checkpoint: mAP@[.5:.95], AP50, AP75 and per-class AP / AP50 for masks and boxes,
+    ms per image (median, p90; model and post-processing apart); writes metrics.json, COCO results, PR curves."""
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise InputError(f"--device {device}: CUDA is not available on this machine")
+    if threads:
+        torch.set_num_threads(threads)
+    console = wide_console()
+    predictor = Predictor.from_checkpoint(model, device=device)
+    dataset = CocoSegmentation(data, split, predictor.classes, predictor.cfg.input_size)
+    metrics, inference = evaluate(
+        predictor.model, dataset, score_threshold=score_threshold, warmup=warmup, device=device
+    )
+    out = out or model.parent / f"eval_{split}"
+    write_report(
+        out,
+        metrics,
+        inference,
+        {"checkpoint": str(model), "data": str(data), "split": split, "images": len(dataset), "device": device},
+    )
+    console.print(metrics_table(metrics, f"{model.name} on {data.name}/{split} ({len(dataset)} images, AP in %)"))
+    speed = speed_summary(inference)
+    console.print(
+        f"speed (ms/image after {warmup} warm-up runs, {torch.get_num_threads()} threads): "
+        f"model {speed['model_ms_median']:.1f} median / {speed['model_ms_p90']:.1f} p90, "
+        f"post-processing {speed['post_ms_median']:.1f} / {speed['post_ms_p90']:.1f}, "
+        f"total {speed['total_ms_median']:.1f} / {speed['total_ms_p90']:.1f}"
+    )
+    console.print(f"wrote {out / 'metrics.json'}, results_segm.json, results_bbox.json, pr_curve.png")

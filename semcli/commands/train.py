@@ -1,13 +1,153 @@
-"""`semcli train`."""
+"""`semcli train` (from scratch or a checkpoint, e.g. COCO 2017 pretraining) and `semcli finetune` (new class list)."""
 
-from semcli.errors import NotBuiltError
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+from pydantic import ValidationError
+from rich.console import Console
+
+from semcli.errors import InputError
+from semcli.segmentation.checkpoint import export_weights
+from semcli.segmentation.complexity import count_macs, count_parameters
+from semcli.segmentation.evaluation import wide_console
+from semcli.segmentation.trainer import TrainConfig, Trainer
+
+DATA = typer.Option(..., "--data", help="COCO-format data set: annotations/instances_{split}[2017].json + images.")
+OUT = typer.Option(Path("runs/train"), "--out", help="Run folder (checkpoints, results.csv, curves, config).")
+MODEL = typer.Option(
+    "yolact_res2net_lite", "--model-config", help="Model config name in configs/model/ or a YAML path."
+)
+CLASSES = typer.Option(None, "--classes", help="Comma-separated class list (default: the data set's categories).")
+EPOCHS = typer.Option(None, "--epochs", min=1, help="Epochs in all (default 12; with --resume: the run's own).")
+BATCH = typer.Option(8, "--batch-size", min=1)
+LR = typer.Option(1e-3, "--lr", help="Peak learning rate.")
+OPTIM = typer.Option("sgd", "--optimizer", help="sgd (YOLACT's) or adamw.")
+SCHEDULE = typer.Option("cosine", "--schedule", help="cosine, step (x0.1 at --lr-steps epochs) or constant.")
+LR_STEPS = typer.Option("", "--lr-steps", help="Comma-separated epochs for the step schedule.")
+WARMUP = typer.Option(100, "--warmup-iters", min=0)
+SIZE = typer.Option(None, "--input-size", help="Override the model config's square input size.")
+PATIENCE = typer.Option(None, "--patience", help="Early stopping after this many epochs without improvement.")
+SEED = typer.Option(0, "--seed")
+DEVICE = typer.Option("cpu", "--device", help="cpu or cuda[:N] (AMP on CUDA).")
+THREADS = typer.Option(None, "--threads", help="torch CPU threads.")
+WORKERS = typer.Option(0, "--workers", min=0, help="Data-loading worker processes.")
+MAX_ITERS = typer.Option(None, "--max-iters", help="Cap on iterations per epoch (quick runs).")
+FROM = typer.Option(None, "--from", help="Start from this checkpoint's weights.")
+FROM_REQUIRED = typer.Option(..., "--from", help="Checkpoint to finetune (e.g. COCO-pretrained).")
+OUT_FINETUNE = typer.Option(Path("runs/finetune"), "--out", help="Run folder.")
+LR_FINETUNE = typer.Option(5e-4, "--lr", help="Peak learning rate.")
+RESUME = typer.Option(
+    False,
+    "--resume",
+    help="Continue the run in --out from its last.pt with its saved settings (--epochs may extend it).",
+)
+REPEAT = typer.Option(1, "--repeat", min=1, help="Passes over the train split per epoch (tiny data sets).")
+AUGMENT = typer.Option(True, "--augment/--no-augment", help="SSD-style augmentation of training images.")
+EXPORT = typer.Option(None, "--export", help="After training, write best.pt's weights (no optimizer state) here.")
+DRY_RUN = typer.Option(False, "--dry-run", help="Print parameter count, FLOPs and the data-set check, then stop.")
 
 
-def train_command() -> None:
-    """Not built yet."""
-    raise NotBuiltError("'semcli train' is not built yet")
+OPTION_NAMES = {"model_name": "model-config", "init_from": "from"}
+"""TrainConfig fields whose command-line option is named differently."""
 
 
-def finetune_command() -> None:
-    """Not built yet."""
-    raise NotBuiltError("'semcli finetune' is not built yet")
+def _split(text: str | None) -> list[str]:
+    return [s.strip() for s in (text or "").split(",") if s.strip()]
+
+
+def _run(console: Console, values: dict, *, resume: bool, dry_run: bool, export: Path | None) -> None:
+    """Validate the options into a TrainConfig and train (or only report the model's size)."""
+    values = {k: v for k, v in values.items() if v is not None}
+    try:
+        config = TrainConfig.model_validate(values)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        key = str(err["loc"][0]) if err["loc"] else "options"
+        raise InputError(f"--{OPTION_NAMES.get(key, key.replace('_', '-'))}: {err['msg']}") from exc
+    if not config.data.is_dir() and not resume:
+        raise InputError(f"--data {config.data}: not a folder")
+    trainer = Trainer(config, resume=resume, console=console)
+    size = trainer.model_cfg.input_size
+    params, flops = count_parameters(trainer.model), 2 * count_macs(trainer.model, size)
+    console.print(
+        f"model {trainer.model_cfg.name}: {params / 1e6:.2f} M parameters, {flops / 1e9:.2f} GFLOPs at {size}x{size}, "
+        f"{len(trainer.classes)} classes, {len(trainer.train_set)} training images"
+    )
+    if dry_run:
+        trainer.check_data()
+        return
+    trainer.fit()
+    console.print(f"checkpoints: {config.out / 'best.pt'} (best on validation), {config.out / 'last.pt'}")
+    if export is not None:
+        slim = export_weights(config.out / "best.pt", export)
+        console.print(f"exported epoch {slim['epoch']} weights to {export} ({export.stat().st_size / 1e6:.1f} MB)")
+
+
+def train_command(
+    data: Path = DATA,
+    model_config: str = MODEL,
+    out: Path = OUT,
+    init_from: Path = FROM,
+    classes: str = CLASSES,
+    epochs: int = EPOCHS,
+    batch_size: int = BATCH,
+    lr: float = LR,
+    optimizer: str = OPTIM,
+    schedule: str = SCHEDULE,
+    lr_steps: str = LR_STEPS,
+    warmup_iters: int = WARMUP,
+    input_size: int = SIZE,
+    patience: int = PATIENCE,
+    seed: int = SEED,
+    device: str = DEVICE,
+    threads: int = THREADS,
+    workers: int = WORKERS,
+    max_iters: int = MAX_ITERS,
+    repeat: int = REPEAT,
+    augment: bool = AUGMENT,
+    resume: bool = RESUME,
+    export: Path = EXPORT,
+    dry_run: bool = DRY_RUN,
+) -> None:
+    """Train the YOLACT segmenter on a COCO-format data set (e.g. COCO 2017 pretraining, or the synthetic set)."""
+    values = dict(locals())
+    for key in ("resume", "dry_run", "export", "model_config"):
+        values.pop(key)
+    values.update(model_name=model_config, classes=_split(classes) or None, lr_steps=[int(s) for s in _split(lr_steps)])
+    _run(wide_console(), values, resume=resume, dry_run=dry_run, export=export)
+
+
+def finetune_command(
+    init_from: Path = FROM_REQUIRED,
+    data: Path = DATA,
+    out: Path = OUT_FINETUNE,
+    classes: str = CLASSES,
+    epochs: int = EPOCHS,
+    batch_size: int = BATCH,
+    lr: float = LR_FINETUNE,
+    optimizer: str = OPTIM,
+    schedule: str = SCHEDULE,
+    lr_steps: str = LR_STEPS,
+    warmup_iters: int = WARMUP,
+    input_size: int = SIZE,
+    patience: int = PATIENCE,
+    seed: int = SEED,
+    device: str = DEVICE,
+    threads: int = THREADS,
+    workers: int = WORKERS,
+    max_iters: int = MAX_ITERS,
+    repeat: int = REPEAT,
+    augment: bool = AUGMENT,
+    resume: bool = RESUME,
+    export: Path = EXPORT,
+    dry_run: bool = DRY_RUN,
+) -> None:
+    """Finetune a checkpoint on a new class list: shared classes (e.g. person) keep their head weights, the others
+    start fresh; trains on the train split and keeps the best epoch on val as best.pt."""
+    values = dict(locals())
+    for key in ("resume", "dry_run", "export"):
+        values.pop(key)
+    values.update(classes=_split(classes) or None, lr_steps=[int(s) for s in _split(lr_steps)])
+    _run(wide_console(), values, resume=resume, dry_run=dry_run, export=export)

@@ -24,6 +24,12 @@ REQUIRED_KEYS = ("model", "model_config", "classes")
 RESUME_KEYS = ("optimizer", "scheduler", "epoch", "rng", "train_config")
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 @contextmanager
 def atomic_path(path: Path) -> Iterator[Path]:
     """Yield a temporary path beside path; on success rename it over path, on error remove it."""
@@ -33,6 +39,7 @@ def atomic_path(path: Path) -> Iterator[Path]:
     tmp = Path(name)
     try:
         yield tmp
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600 files; give the result ordinary permissions
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)

@@ -1,0 +1,163 @@
+"""SSD-style training augmentations as YOLACT uses them (photometric distortion, expand, IoU-constrained
+random crop, mirror) and the final resize to the square network input; numpy/Pillow only, seeded by a Generator.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from PIL import Image
+
+CROP_MIN_IOUS: tuple[float | None, ...] = (None, 0.1, 0.3, 0.7, 0.9, float("-inf"))
+"""Crop modes of SSD's RandomSampleCrop: None keeps the image, a number is the minimum IoU with some box."""
+MIN_BOX_PIXELS = 4.0
+"""Boxes narrower or lower than this at the input size are dropped (YOLACT's discard_box_width/height)."""
+
+
+@dataclass
+class Sample:
+    """One image with its instances: uint8 RGB (H,W,3), boxes (N,4) x1y1x2y2 pixels, masks (N,H,W) uint8."""
+
+    image: np.ndarray
+    boxes: np.ndarray
+    labels: np.ndarray
+    masks: np.ndarray
+
+    def keep(self, sel: np.ndarray) -> Sample:
+        """The sample restricted to the selected instances."""
+        return Sample(self.image, self.boxes[sel], self.labels[sel], self.masks[sel])
+
+
+def photometric_distort(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Random brightness, contrast (before or after), saturation and hue, each with probability 1/2 (SSD)."""
+    img = image.astype(np.float32)
+    if rng.random() < 0.5:
+        img += rng.uniform(-32.0, 32.0)
+    contrast_first = rng.random() < 0.5
+    if contrast_first and rng.random() < 0.5:
+        img *= rng.uniform(0.5, 1.5)
+    hsv = np.asarray(Image.fromarray(np.clip(img, 0, 255).astype(np.uint8)).convert("HSV"), dtype=np.float32)
+    if rng.random() < 0.5:
+        hsv[..., 1] *= rng.uniform(0.5, 1.5)
+    if rng.random() < 0.5:  # Pillow's hue runs 0..255 for 0..360 degrees
+        hsv[..., 0] = (hsv[..., 0] + rng.uniform(-18.0, 18.0) * 256.0 / 360.0) % 256.0
+    rgb = Image.fromarray(np.clip(hsv, 0, 255).astype(np.uint8), mode="HSV").convert("RGB")
+    img = np.array(rgb, dtype=np.float32)
+    if not contrast_first and rng.random() < 0.5:
+        img *= rng.uniform(0.5, 1.5)
+    return np.clip(img + 0.5, 0, 255).astype(np.uint8)
+
+
+def rescale(sample: Sample, width: int, height: int) -> Sample:
+    """The sample at width x height: image bilinear, masks nearest neighbour, boxes scaled."""
+    h, w = sample.image.shape[:2]
+    if (w, h) == (width, height):
+        return sample
+    image = np.array(Image.fromarray(sample.image).resize((width, height), Image.BILINEAR))
+    masks = np.zeros((len(sample.masks), height, width), dtype=np.uint8)
+    for i, m in enumerate(sample.masks):
+        masks[i] = np.asarray(Image.fromarray(m).resize((width, height), Image.NEAREST))
+    boxes = sample.boxes * np.array([width / w, height / h, width / w, height / h], dtype=np.float32)
+    return Sample(image, boxes, sample.labels, masks)
+
+
+def limit_size(sample: Sample, max_side: int) -> Sample:
+    """Downscale (keeping the aspect ratio) so that the longer side is at most max_side pixels."""
+    h, w = sample.image.shape[:2]
+    scale = max_side / max(h, w)
+    return sample if scale >= 1.0 else rescale(sample, max(1, round(w * scale)), max(1, round(h * scale)))
+
+
+def expand(
+    sample: Sample, mean_rgb: np.ndarray, rng: np.random.Generator, max_ratio: float = 4.0, max_side: int | None = None
+) -> Sample:
+    """With probability 1/2 put the image at a random spot of a canvas up to max_ratio larger, filled with the mean;
+    with max_side the image is shrunk first so that the canvas stays within max_side pixels (cheaper, same view)."""
+    if rng.random() < 0.5:
+        return sample
+    ratio = rng.uniform(1.0, max_ratio)
+    fx, fy = rng.uniform(0.0, 1.0), rng.uniform(0.0, 1.0)
+    if max_side is not None:
+        sample = limit_size(sample, int(max_side / ratio))
+    h, w = sample.image.shape[:2]
+    big_h, big_w = int(h * ratio), int(w * ratio)
+    left, top = int(fx * (big_w - w)), int(fy * (big_h - h))
+    canvas = np.empty((big_h, big_w, 3), dtype=np.uint8)
+    canvas[:] = np.clip(np.asarray(mean_rgb) + 0.5, 0, 255).astype(np.uint8)
+    canvas[top : top + h, left : left + w] = sample.image
+    masks = np.zeros((len(sample.masks), big_h, big_w), dtype=np.uint8)
+    masks[:, top : top + h, left : left + w] = sample.masks
+    boxes = sample.boxes + np.array([left, top, left, top], dtype=np.float32)
+    return Sample(canvas, boxes, sample.labels, masks)
+
+
+def box_iou(boxes: np.ndarray, rect: np.ndarray) -> np.ndarray:
+    """IoU of each box (N,4) with one rectangle (4,), all x1y1x2y2."""
+    lt = np.maximum(boxes[:, :2], rect[:2])
+    rb = np.minimum(boxes[:, 2:], rect[2:])
+    inter = np.prod(np.clip(rb - lt, 0.0, None), axis=1)
+    area_a = np.prod(boxes[:, 2:] - boxes[:, :2], axis=1)
+    area_b = np.prod(rect[2:] - rect[:2])
+    return inter / np.maximum(area_a + area_b - inter, 1e-9)
+
+
+def random_crop(sample: Sample, rng: np.random.Generator, tries: int = 50) -> Sample:
+    """SSD's RandomSampleCrop: a crop 0.3-1 of each side (aspect 1/2-2) whose IoU with some box meets a random
+    minimum; boxes whose centre falls outside are dropped, masks are cropped, boxes re-fitted to the crop."""
+    h, w = sample.image.shape[:2]
+    if len(sample.boxes) == 0:
+        return sample
+    while True:
+        min_iou = CROP_MIN_IOUS[int(rng.integers(len(CROP_MIN_IOUS)))]
+        if min_iou is None:
+            return sample
+        for _ in range(tries):
+            cw, ch = rng.uniform(0.3 * w, w), rng.uniform(0.3 * h, h)
+            if not 0.5 <= ch / cw <= 2.0:
+                continue
+            left, top = rng.uniform(0.0, w - cw), rng.uniform(0.0, h - ch)
+            rect = np.array([left, top, left + cw, top + ch]).astype(np.int64)
+            if rect[2] - rect[0] < 2 or rect[3] - rect[1] < 2:
+                continue
+            if box_iou(sample.boxes, rect.astype(np.float32)).max() < min_iou:
+                continue
+            centres = (sample.boxes[:, :2] + sample.boxes[:, 2:]) / 2.0
+            inside = np.all((centres > rect[:2]) & (centres < rect[2:]), axis=1)
+            if not inside.any():
+                continue
+            kept = sample.keep(inside)
+            image = kept.image[rect[1] : rect[3], rect[0] : rect[2]]
+            masks = kept.masks[:, rect[1] : rect[3], rect[0] : rect[2]]
+            boxes = np.concatenate(
+                [np.maximum(kept.boxes[:, :2], rect[:2]), np.minimum(kept.boxes[:, 2:], rect[2:])], 1
+            )
+            boxes = (boxes - np.tile(rect[:2], 2)).astype(np.float32)
+            return Sample(image, boxes, kept.labels, masks)
+
+
+def mirror(sample: Sample, rng: np.random.Generator) -> Sample:
+    """With probability 1/2 flip the image, masks and boxes left-right."""
+    if rng.random() < 0.5:
+        return sample
+    w = sample.image.shape[1]
+    boxes = sample.boxes.copy()
+    boxes[:, [0, 2]] = w - sample.boxes[:, [2, 0]]
+    return Sample(sample.image[:, ::-1].copy(), boxes, sample.labels, sample.masks[:, :, ::-1].copy())
+
+
+def resize(sample: Sample, size: int) -> Sample:
+    """Resize to the square size x size network input (YOLACT ignores the aspect ratio); instances left narrower
+    or lower than MIN_BOX_PIXELS, or without a mask pixel, are dropped."""
+    out = rescale(sample, size, size)
+    wide = (out.boxes[:, 2] - out.boxes[:, 0] >= MIN_BOX_PIXELS) & (out.boxes[:, 3] - out.boxes[:, 1] >= MIN_BOX_PIXELS)
+    return out.keep(wide & out.masks.any(axis=(1, 2)))
+
+
+def augment(sample: Sample, size: int, mean_rgb: np.ndarray, rng: np.random.Generator) -> Sample:
+    """YOLACT's training pipeline: photometric distortion, expand, random crop, mirror, resize. The work happens
+    at most at twice the input size (larger images are shrunk first), which barely changes what the network sees."""
+    sample = limit_size(sample, 2 * size)
+    sample = Sample(photometric_distort(sample.image, rng), sample.boxes, sample.labels, sample.masks)
+    sample = mirror(random_crop(expand(sample, mean_rgb, rng, max_side=2 * size), rng), rng)
+    return resize(sample, size)

@@ -1,0 +1,211 @@
+"""COCO-format instance-segmentation data sets (polygons and RLE via pycocotools) as training/eval samples.
+
+Two layouts are read: DIR/annotations/instances_{split}.json with images in DIR/{split}/ (the synthetic sets) and
+the COCO 2017 one, DIR/annotations/instances_{split}2017.json with DIR/{split}2017/. Categories are matched to the
+model's class list by name, so COCO's "person" becomes our "person"; other categories are ignored.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from PIL import Image
+from pycocotools import mask as mask_utils
+from pycocotools.coco import COCO
+from torch.utils.data import Dataset
+
+from semcli.errors import InputError
+from semcli.segmentation.augment import Sample, augment, resize
+from semcli.segmentation.preprocess import MEAN, to_tensor
+
+
+@dataclass(frozen=True)
+class SplitFiles:
+    """Where one split of a data set lives."""
+
+    annotations: Path
+    images: Path
+
+
+def split_files(data_dir: Path, split: str) -> SplitFiles:
+    """Find a split's annotation file and image folder in either supported layout; InputError naming what is missing."""
+    for suffix in ("", "2017"):
+        ann = data_dir / "annotations" / f"instances_{split}{suffix}.json"
+        if ann.is_file():
+            return SplitFiles(ann, data_dir / f"{split}{suffix}")
+    raise InputError(f"{data_dir}: no annotations/instances_{split}.json or annotations/instances_{split}2017.json")
+
+
+def available_splits(data_dir: Path) -> list[str]:
+    """The split names that have an annotation file under data_dir/annotations."""
+    names = [p.stem.removeprefix("instances_") for p in sorted((data_dir / "annotations").glob("instances_*.json"))]
+    return [n.removesuffix("2017") for n in names]
+
+
+def load_coco(ann_file: Path) -> COCO:
+    """Read a COCO annotation file quietly; InputError naming the file on bad JSON or structure."""
+    try:
+        dataset = json.loads(ann_file.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise InputError(f"{ann_file}: not a readable COCO JSON file ({exc})") from exc
+    for key in ("images", "annotations", "categories"):
+        if not isinstance(dataset.get(key), list):
+            raise InputError(f"{ann_file}: key '{key}' missing or not a list")
+    coco = COCO()
+    coco.dataset = dataset
+    with contextlib.redirect_stdout(io.StringIO()):
+        coco.createIndex()
+    return coco
+
+
+def category_names(coco: COCO) -> list[str]:
+    """Category names in category-id order (the class list a model trained on this data set uses)."""
+    return [c["name"] for c in sorted(coco.dataset["categories"], key=lambda c: c["id"])]
+
+
+def category_to_label(coco: COCO, classes: Sequence[str]) -> dict[int, int]:
+    """Map COCO category ids to indices into classes by (case-insensitive) name; unmatched categories are absent."""
+    index = {name.lower(): i for i, name in enumerate(classes)}
+    return {c["id"]: index[c["name"].lower()] for c in coco.dataset["categories"] if c["name"].lower() in index}
+
+
+def valid_polygons(segmentation: list[Any]) -> list[list[float]]:
+    """The polygons of a COCO polygon segmentation that have at least three points."""
+    return [list(map(float, p)) for p in segmentation if isinstance(p, list) and len(p) >= 6 and len(p) % 2 == 0]
+
+
+def annotation_mask(segmentation: Any, height: int, width: int) -> np.ndarray:
+    """Rasterise a COCO segmentation (polygons, uncompressed or compressed RLE) to an (H,W) uint8 mask."""
+    if isinstance(segmentation, list):
+        polys = valid_polygons(segmentation)
+        if not polys:
+            return np.zeros((height, width), dtype=np.uint8)
+        rle = mask_utils.merge(mask_utils.frPyObjects(polys, height, width))
+    elif isinstance(segmentation, dict) and isinstance(segmentation.get("counts"), list):
+        rle = mask_utils.frPyObjects(segmentation, height, width)
+    elif isinstance(segmentation, dict):
+        rle = dict(segmentation)
+        if isinstance(rle["counts"], str):
+            rle["counts"] = rle["counts"].encode()
+    else:
+        return np.zeros((height, width), dtype=np.uint8)
+    return np.ascontiguousarray(mask_utils.decode(rle), dtype=np.uint8)
+
+
+def image_path(files: SplitFiles, file_name: str) -> Path:
+    """Resolve an image record's file_name against the split's image folder (or the data-set root)."""
+    direct = files.images / file_name
+    if direct.is_file():
+        return direct
+    root_relative = files.annotations.parent.parent / file_name
+    return root_relative if root_relative.is_file() else direct
+
+
+class CocoSegmentation(Dataset):
+    """One split of a COCO-format data set as (image tensor, target, meta) at the square network input size.
+
+    target is dict(boxes (N,4) x1y1x2y2 normalised, labels (N,) int64 class index, masks (N,S,S) float);
+    meta is dict(image_id, height, width). Training samples are augmented with a generator seeded by
+    (seed, epoch, index), so a run is reproducible and a resumed run sees the same samples.
+    """
+
+    def __init__(
+        self,
+        data_dir: Path,
+        split: str,
+        classes: Sequence[str],
+        input_size: int,
+        *,
+        train: bool = False,
+        seed: int = 0,
+    ) -> None:
+        self.files = split_files(data_dir, split)
+        self.coco = load_coco(self.files.annotations)
+        self.classes = list(classes)
+        self.labels = category_to_label(self.coco, self.classes)
+        self.image_ids = sorted(self.coco.imgs)
+        self.input_size = input_size
+        self.train = train
+        self.seed = seed
+        self.epoch = 0
+        self.mean_rgb = np.asarray(MEAN, dtype=np.float32)
+
+    def __len__(self) -> int:
+        return len(self.image_ids)
+
+    def set_epoch(self, epoch: int) -> None:
+        """Select the augmentation stream of an epoch."""
+        self.epoch = epoch
+
+    def load(self, index: int) -> tuple[np.ndarray, Sample]:
+        """The original RGB image and its trainable instances (crowd and unknown-category ones left out)."""
+        info = self.coco.imgs[self.image_ids[index]]
+        path = image_path(self.files, info["file_name"])
+        try:
+            rgb = np.array(Image.open(path).convert("RGB"))
+        except OSError as exc:
+            raise InputError(f"{path}: cannot read image ({exc})") from exc
+        h, w = rgb.shape[:2]
+        boxes, labels, masks = [], [], []
+        for ann in self.coco.imgToAnns.get(info["id"], []):
+            label = self.labels.get(ann["category_id"])
+            if label is None or ann.get("iscrowd", 0):
+                continue
+            mask = annotation_mask(ann.get("segmentation"), h, w)
+            x, y, bw, bh = ann["bbox"]
+            box = np.clip([x, y, x + bw, y + bh], 0, [w, h, w, h])
+            if not mask.any() or box[2] - box[0] < 1 or box[3] - box[1] < 1:
+                continue
+            boxes.append(box)
+            labels.append(label)
+            masks.append(mask)
+        sample = Sample(
+            rgb,
+            np.asarray(boxes, dtype=np.float32).reshape(-1, 4),
+            np.asarray(labels, dtype=np.int64),
+            np.asarray(masks, dtype=np.uint8).reshape(-1, h, w),
+        )
+        return rgb, sample
+
+    def __getitem__(self, index: int) -> tuple[torch.Tensor, dict[str, torch.Tensor], dict[str, int]]:
+        rgb, sample = self.load(index)
+        if self.train:
+            rng = np.random.default_rng([self.seed, self.epoch, index])
+            sample = augment(sample, self.input_size, self.mean_rgb, rng)
+        else:
+            sample = resize(sample, self.input_size)
+        image = to_tensor(sample.image, self.input_size)[0]
+        target = {
+            "boxes": torch.from_numpy(sample.boxes / self.input_size).float(),
+            "labels": torch.from_numpy(sample.labels).long(),
+            "masks": torch.from_numpy(sample.masks).float(),
+        }
+        meta = {"image_id": int(self.image_ids[index]), "height": rgb.shape[0], "width": rgb.shape[1]}
+        return image, target, meta
+
+    def ground_truth(self) -> dict[str, Any]:
+        """This split's annotations as a COCO dict whose category ids are class index + 1 (the ids evaluation uses);
+        annotations of categories outside the class list are dropped."""
+        anns = []
+        for ann in self.coco.dataset["annotations"]:
+            label = self.labels.get(ann["category_id"])
+            if label is not None:
+                anns.append({**ann, "category_id": label + 1})
+        cats = [{"id": i + 1, "name": name} for i, name in enumerate(self.classes)]
+        return {"images": self.coco.dataset["images"], "annotations": anns, "categories": cats}
+
+
+def collate(
+    batch: list[tuple[torch.Tensor, dict[str, torch.Tensor], dict[str, int]]],
+) -> tuple[torch.Tensor, list[dict[str, torch.Tensor]], list[dict[str, int]]]:
+    """Stack images; keep targets and metas as per-image lists (instance counts differ)."""
+    images, targets, metas = zip(*batch, strict=True)
+    return torch.stack(images), list(targets), list(metas)

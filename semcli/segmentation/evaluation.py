@@ -1,0 +1,231 @@
+"""COCO mask and box AP through faster-coco-eval, and inference timing (model and post-processing apart).
+
+Ground truth and results use category id = class index + 1 over the model's class list, so any COCO-format data
+set (e.g. COCO's 80 categories) is scored on the classes the model knows.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+import torch
+from faster_coco_eval import COCO, COCOeval_faster
+from pycocotools import mask as mask_utils
+from rich.console import Console
+from rich.table import Table
+
+from semcli.segmentation.checkpoint import atomic_path, write_json_atomic
+from semcli.segmentation.data import CocoSegmentation
+from semcli.segmentation.postprocess import postprocess
+
+IOU_TYPES = ("segm", "bbox")
+
+
+@dataclass
+class ApMetrics:
+    """COCO AP of one IoU type: mAP@[.5:.95], AP50, AP75, per-class AP / AP50 (None where a class has no ground
+    truth), and the class-mean precision at recall 0..1 (101 points) for IoU 0.5 and 0.75."""
+
+    map: float
+    ap50: float
+    ap75: float
+    per_class: dict[str, dict[str, float | None]]
+    recall: list[float] = field(default_factory=list)
+    precision50: list[float] = field(default_factory=list)
+    precision75: list[float] = field(default_factory=list)
+
+
+def _mean_valid(values: np.ndarray) -> float | None:
+    """Mean over entries > -1 (COCOeval marks absent categories with -1); None when there are none."""
+    valid = values[values > -1]
+    return float(valid.mean()) if valid.size else None
+
+
+def _class_mean_curve(precision: np.ndarray) -> list[float]:
+    """Precision (R,K) averaged over the classes that have ground truth, per recall threshold."""
+    present = (precision > -1).any(axis=0)
+    if not present.any():
+        return [0.0] * precision.shape[0]
+    return np.clip(precision[:, present], 0.0, None).mean(axis=1).tolist()
+
+
+def coco_ap(gt: dict[str, Any], results: list[dict[str, Any]], iou_type: str) -> ApMetrics:
+    """Score results (COCO result dicts) against a ground-truth COCO dict with faster-coco-eval."""
+    gt_api = COCO(copy.deepcopy(gt))
+    names = {c["id"]: c["name"] for c in gt["categories"]}
+    empty = {name: {"AP": None, "AP50": None} for name in names.values()}
+    if not results or not gt["annotations"]:
+        return ApMetrics(0.0, 0.0, 0.0, empty)
+    dt_api = gt_api.loadRes(copy.deepcopy(results))
+    ev = COCOeval_faster(gt_api, dt_api, iouType=iou_type, print_function=lambda *_: None)
+    ev.evaluate()
+    ev.accumulate()
+    ev.summarize()
+    precision = ev.eval["precision"][:, :, :, 0, -1]  # (T iou, R recall, K class) at area all, 100 detections
+    per_class = {}
+    for k, cat_id in enumerate(ev.params.catIds):
+        per_class[names[cat_id]] = {"AP": _mean_valid(precision[:, :, k]), "AP50": _mean_valid(precision[0, :, k])}
+    stats = [max(float(s), 0.0) for s in ev.stats[:3]]
+    return ApMetrics(
+        stats[0],
+        stats[1],
+        stats[2],
+        per_class,
+        recall=[float(r) for r in ev.params.recThrs],
+        precision50=_class_mean_curve(precision[0]),
+        precision75=_class_mean_curve(precision[5]),
+    )
+
+
+def detection_results(
+    image_id: int, labels: np.ndarray, scores: np.ndarray, boxes: np.ndarray, masks: np.ndarray
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """COCO box and mask result dicts of one image's detections (labels are class indices, boxes x1y1x2y2 px)."""
+    box_res, mask_res = [], []
+    for i in range(len(labels)):
+        x1, y1, x2, y2 = (float(v) for v in boxes[i])
+        common = {"image_id": image_id, "category_id": int(labels[i]) + 1, "score": float(scores[i])}
+        box_res.append({**common, "bbox": [x1, y1, x2 - x1, y2 - y1]})
+        rle = mask_utils.encode(np.asfortranarray(masks[i].astype(np.uint8)))
+        mask_res.append({**common, "segmentation": {"size": rle["size"], "counts": rle["counts"].decode()}})
+    return box_res, mask_res
+
+
+@dataclass
+class Inference:
+    """Results of a model over a data set: COCO result dicts and per-image timings in milliseconds."""
+
+    box_results: list[dict[str, Any]]
+    mask_results: list[dict[str, Any]]
+    model_ms: list[float]
+    post_ms: list[float]
+
+
+@torch.no_grad()
+def run_inference(
+    model: torch.nn.Module,
+    dataset: CocoSegmentation,
+    *,
+    score_threshold: float = 0.05,
+    top_k: int = 100,
+    nms_iou: float = 0.5,
+    warmup: int = 0,
+    device: str = "cpu",
+) -> Inference:
+    """Predict every image of dataset (one at a time, eval mode); masks at the original image size.
+
+    The first image is run warmup extra times untimed first, so timings exclude one-off start-up costs.
+    """
+    was_training = model.training
+    model.eval()
+    out = Inference([], [], [], [])
+    for index in range(len(dataset)):
+        image, _, meta = dataset[index]
+        batch = image[None].to(device)
+        for _ in range(warmup if index == 0 else 0):
+            postprocess(model(batch), [(meta["height"], meta["width"])], score_threshold, top_k, nms_iou)
+        t0 = time.perf_counter()
+        preds = model(batch)
+        t1 = time.perf_counter()
+        det = postprocess(preds, [(meta["height"], meta["width"])], score_threshold, top_k, nms_iou)[0]
+        t2 = time.perf_counter()
+        out.model_ms.append((t1 - t0) * 1e3)
+        out.post_ms.append((t2 - t1) * 1e3)
+        box_res, mask_res = detection_results(meta["image_id"], det.labels, det.scores, det.boxes, det.masks)
+        out.box_results += box_res
+        out.mask_results += mask_res
+    model.train(was_training)
+    return out
+
+
+def speed_summary(inference: Inference) -> dict[str, float]:
+    """Median and 90th percentile of model, post-processing and total milliseconds per image."""
+    total = np.add(inference.model_ms, inference.post_ms)
+    summary = {}
+    for name, values in (("model", inference.model_ms), ("post", inference.post_ms), ("total", total)):
+        summary[f"{name}_ms_median"] = float(np.median(values)) if len(values) else float("nan")
+        summary[f"{name}_ms_p90"] = float(np.percentile(values, 90)) if len(values) else float("nan")
+    return summary
+
+
+def evaluate(
+    model: torch.nn.Module, dataset: CocoSegmentation, **kwargs: Any
+) -> tuple[dict[str, ApMetrics], Inference]:
+    """Mask ("segm") and box ("bbox") AP of a model on a data set, with the inference that produced them."""
+    inference = run_inference(model, dataset, **kwargs)
+    gt = dataset.ground_truth()
+    metrics = {
+        "segm": coco_ap(gt, inference.mask_results, "segm"),
+        "bbox": coco_ap(gt, inference.box_results, "bbox"),
+    }
+    return metrics, inference
+
+
+def _fmt(value: float | None) -> str:
+    return "-" if value is None else f"{100 * value:.1f}"
+
+
+def wide_console() -> Console:
+    """A console at least 120 columns wide, so tables stay readable when output goes to a file or pipe."""
+    return Console(width=max(120, Console().width))
+
+
+def metrics_table(metrics: dict[str, ApMetrics], title: str) -> Table:
+    """A rich table: one row per class plus 'all', mask and box AP / AP50 (and AP75 for all), in percent."""
+    table = Table(title=title)
+    for col in ("class", "mask AP", "mask AP50", "mask AP75", "box AP", "box AP50", "box AP75"):
+        table.add_column(col, justify="left" if col == "class" else "right")
+    segm, bbox = metrics["segm"], metrics["bbox"]
+    for name in segm.per_class:
+        m, b = segm.per_class[name], bbox.per_class[name]
+        table.add_row(name, _fmt(m["AP"]), _fmt(m["AP50"]), "", _fmt(b["AP"]), _fmt(b["AP50"]), "")
+    table.add_row(
+        "[bold]all (mAP@[.5:.95])[/]",
+        _fmt(segm.map),
+        _fmt(segm.ap50),
+        _fmt(segm.ap75),
+        _fmt(bbox.map),
+        _fmt(bbox.ap50),
+        _fmt(bbox.ap75),
+        end_section=True,
+    )
+    return table
+
+
+def plot_pr_curves(metrics: dict[str, ApMetrics], path: Path) -> None:
+    """Class-mean precision-recall curves at IoU 0.5 and 0.75 for masks and boxes, as a PNG (atomic)."""
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    for kind, label in (("segm", "mask"), ("bbox", "box")):
+        m = metrics[kind]
+        if m.recall:
+            ax.plot(m.recall, m.precision50, label=f"{label} IoU 0.5 (AP50 {100 * m.ap50:.1f})")
+            ax.plot(m.recall, m.precision75, "--", label=f"{label} IoU 0.75 (AP75 {100 * m.ap75:.1f})")
+    ax.set(xlabel="recall", ylabel="precision (mean over classes)", xlim=(0, 1), ylim=(0, 1.02), title="PR curves")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower left", fontsize=8)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
+    plt.close(fig)
+
+
+def write_report(
+    out_dir: Path, metrics: dict[str, ApMetrics], inference: Inference, extra: dict[str, Any]
+) -> dict[str, Any]:
+    """Write metrics.json, results_segm.json / results_bbox.json (COCO results) and pr_curve.png into out_dir."""
+    payload = {**extra, "speed_ms": speed_summary(inference)}
+    payload.update({"mask": asdict(metrics["segm"]), "box": asdict(metrics["bbox"])})
+    write_json_atomic(out_dir / "results_segm.json", inference.mask_results)
+    write_json_atomic(out_dir / "results_bbox.json", inference.box_results)
+    write_json_atomic(out_dir / "metrics.json", payload)
+    plot_pr_curves(metrics, out_dir / "pr_curve.png")
+    return payload

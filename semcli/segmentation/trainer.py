@@ -1,0 +1,511 @@
+"""The YOLACT training loop: seeded, resumable (model, optimizer, scheduler, epoch, RNG), per-epoch validation,
+results.csv and curves, atomic last.pt / best.pt; CPU by default, CUDA with AMP, DDP when started by torchrun."""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+import platform
+import random
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+import torch
+import torch.distributed as dist
+from pydantic import BaseModel, ConfigDict, Field
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
+from torch.nn.parallel import DistributedDataParallel
+from torch.utils.data import DataLoader
+
+from semcli.errors import InputError, SemcliError
+from semcli.segmentation.check import check_split, report_table
+from semcli.segmentation.checkpoint import (
+    atomic_path,
+    capture_rng,
+    load_checkpoint,
+    restore_rng,
+    save_checkpoint,
+    write_json_atomic,
+)
+from semcli.segmentation.config import ModelConfig, load_model_config, model_config_from_dict
+from semcli.segmentation.data import CocoSegmentation, available_splits, category_names, collate, load_coco, split_files
+from semcli.segmentation.evaluation import evaluate
+from semcli.segmentation.loss import YolactLoss
+from semcli.segmentation.split import check_leakage, manifest_of
+from semcli.segmentation.yolact import Yolact, build_model
+
+LOSS_ABBREV = {"class": "cls", "semantic": "sem"}
+"""Short column names of loss terms in the console tables."""
+
+
+class TrainConfig(BaseModel):
+    """Everything a training run depends on (saved as config.json and in checkpoints; unknown keys fail)."""
+
+    model_config = ConfigDict(extra="forbid", protected_namespaces=())
+
+    data: Path
+    out: Path
+    model_name: str = "yolact_res2net_lite"
+    """Model config name (configs/model/) or YAML path; ignored when starting from a checkpoint."""
+    classes: list[str] | None = None
+    """Class list; default: the train split's category names in id order."""
+    init_from: Path | None = None
+    """Start from this checkpoint's weights (class-specific head rows remapped when the class list differs)."""
+    input_size: int | None = Field(None, ge=64)
+    epochs: int = Field(12, ge=1)
+    batch_size: int = Field(8, ge=1)
+    optimizer: Literal["sgd", "adamw"] = "sgd"
+    lr: float = Field(1e-3, gt=0)
+    momentum: float = 0.9
+    weight_decay: float = 5e-4
+    warmup_iters: int = Field(100, ge=0)
+    schedule: Literal["cosine", "step", "constant"] = "cosine"
+    lr_steps: list[int] = []
+    """Epochs at whose start the step schedule multiplies the learning rate by 0.1."""
+    grad_clip: float | None = 10.0
+    patience: int | None = Field(None, ge=1)
+    """Early stopping: stop after this many epochs without a better validation score."""
+    seed: int = 0
+    device: str = "cpu"
+    amp: bool = True
+    """Mixed precision (CUDA only)."""
+    threads: int | None = Field(None, ge=1)
+    workers: int = Field(0, ge=0)
+    train_split: str = "train"
+    val_split: str | None = "val"
+    repeat: int = Field(1, ge=1)
+    """Passes over the train split per epoch (tiny data sets: fewer, longer epochs)."""
+    augment: bool = True
+    """SSD-style augmentation of training images (off: only the resize, e.g. to overfit on purpose)."""
+    max_iters: int | None = Field(None, ge=1)
+    """Cap on iterations per epoch (quick runs)."""
+    check_data: bool = True
+
+
+@dataclass
+class DistInfo:
+    """This process's place in a torchrun job (world size 1 without one)."""
+
+    rank: int = 0
+    world: int = 1
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+
+def init_distributed(device: str) -> DistInfo:
+    """Join the process group that torchrun describes in the environment (gloo on CPU, NCCL on CUDA)."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return DistInfo()
+    if not dist.is_initialized():
+        dist.init_process_group(backend="nccl" if device.startswith("cuda") else "gloo")
+    return DistInfo(dist.get_rank(), dist.get_world_size())
+
+
+def seed_everything(seed: int) -> None:
+    """Seed python, numpy and torch."""
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def environment(device: str, world: int) -> dict[str, Any]:
+    """Versions and hardware of this run (saved as environment.json)."""
+    cpu = platform.processor()
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.is_file():
+        names = [ln.split(":", 1)[1].strip() for ln in cpuinfo.read_text().splitlines() if ln.startswith("model name")]
+        cpu = names[0] if names else cpu
+    env = {
+        "python": sys.version.split()[0],
+        "torch": torch.__version__,
+        "numpy": np.__version__,
+        "platform": platform.platform(),
+        "cpu": cpu,
+        "cpu_count": os.cpu_count(),
+        "torch_threads": torch.get_num_threads(),
+        "device": device,
+        "world_size": world,
+        "command": sys.argv,
+    }
+    if device.startswith("cuda"):
+        env["cuda_device"] = torch.cuda.get_device_name(device)
+    return env
+
+
+def lr_factor(config: TrainConfig, iters_per_epoch: int):
+    """The learning-rate multiplier as a function of the global iteration: linear warm-up, then the schedule."""
+
+    def factor(it: int) -> float:
+        warm = min(1.0, (it + 1) / config.warmup_iters) if config.warmup_iters else 1.0
+        epoch = it / iters_per_epoch
+        if config.schedule == "cosine":
+            return warm * 0.5 * (1.0 + math.cos(math.pi * min(epoch / config.epochs, 1.0)))
+        if config.schedule == "step":
+            return warm * 0.1 ** sum(epoch >= s for s in config.lr_steps)
+        return warm
+
+    return factor
+
+
+def epoch_order(n: int, seed: int, epoch: int, dist_info: DistInfo) -> list[int]:
+    """This rank's sample order for an epoch: a seeded permutation, dealt round-robin, padded to equal length."""
+    order = np.random.default_rng([seed, epoch, 7]).permutation(n).tolist()
+    per_rank = math.ceil(n / dist_info.world)
+    order = (order * math.ceil(per_rank * dist_info.world / n))[: per_rank * dist_info.world]
+    return order[dist_info.rank :: dist_info.world]
+
+
+def plot_curves(history: list[dict[str, Any]], iter_losses: list[float], out: Path) -> None:
+    """loss.png (per-iteration total and per-epoch loss terms) and map.png (validation mAP / AP50 per epoch)."""
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    ax1.plot(np.arange(1, len(iter_losses) + 1), iter_losses, lw=0.6, alpha=0.6, label="total (per iteration)")
+    ax1.set(xlabel="iteration", ylabel="loss", title="training loss", yscale="log")
+    ax1.legend(fontsize=8)
+    epochs = [h["epoch"] for h in history]
+    for term in history[0]["losses"] if history else []:
+        ax2.plot(epochs, [h["losses"][term] for h in history], marker="o", label=term)
+    ax2.set(xlabel="epoch", ylabel="mean loss", title="loss terms per epoch", yscale="log")
+    ax2.legend(fontsize=8)
+    fig.tight_layout()
+    with atomic_path(out / "loss.png") as tmp:
+        fig.savefig(tmp, format="png", dpi=100)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for key, label in (("mask_map", "mask mAP"), ("mask_ap50", "mask AP50"), ("box_map", "box mAP")):
+        points = [(h["epoch"], h["val"][key]) for h in history if key in h.get("val", {})]
+        if points:
+            ax.plot(*zip(*points, strict=True), marker="o", label=label)
+    ax.set(xlabel="epoch", ylabel="AP", title="validation", ylim=(0, 1))
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    with atomic_path(out / "map.png") as tmp:
+        fig.savefig(tmp, format="png", dpi=100)
+    plt.close(fig)
+
+
+def write_results_csv(history: list[dict[str, Any]], path: Path) -> None:
+    """results.csv: one row per epoch (lr, iterations, wall seconds, training CPU seconds of this process, mean loss
+    terms, validation metrics)."""
+    if not history:
+        return
+    loss_keys = list(history[0]["losses"])
+    val_keys = sorted({k for h in history for k in h.get("val", {})})
+    buf = io.StringIO()
+    writer = csv.writer(buf)
+    head = ["epoch", "lr", "iters", "seconds", "train_cpu_seconds"]
+    writer.writerow([*head, *(f"loss_{k}" for k in loss_keys), *val_keys])
+    for h in history:
+        val = h.get("val", {})
+        writer.writerow(
+            [h["epoch"], f"{h['lr']:.6g}", h["iters"], f"{h['seconds']:.1f}", f"{h.get('train_cpu_seconds', 0):.1f}"]
+            + [f"{h['losses'][k]:.6f}" for k in loss_keys]
+            + [f"{val[k]:.6f}" if k in val else "" for k in val_keys]
+        )
+    with atomic_path(path) as tmp:
+        tmp.write_text(buf.getvalue())
+
+
+def resolve_classes(config: TrainConfig) -> list[str]:
+    """The run's class list: --classes, else the train split's categories in id order."""
+    if config.classes:
+        return list(config.classes)
+    return category_names(load_coco(split_files(config.data, config.train_split).annotations))
+
+
+def model_from_checkpoint(path: Path, classes: list[str]) -> tuple[Yolact, ModelConfig]:
+    """A model with a checkpoint's weights, its class-specific rows remapped onto classes (finetuning)."""
+    state = load_checkpoint(path)
+    cfg = model_config_from_dict(state["model_config"], str(path))
+    model = build_model(cfg, len(state["classes"]))
+    model.load_state_dict(state["model"])
+    if list(state["classes"]) != classes:
+        model.remap_classes(list(state["classes"]), classes)
+    return model, cfg
+
+
+class Trainer:
+    """One training run: build (or resume) the state from a TrainConfig, then fit() epoch by epoch."""
+
+    def __init__(self, config: TrainConfig, *, resume: bool = False, console: Console | None = None) -> None:
+        if config.device.startswith("cuda") and not torch.cuda.is_available():
+            raise InputError(f"--device {config.device}: CUDA is not available on this machine")
+        self.dist = init_distributed(config.device)
+        self.console = console or Console(quiet=not self.dist.main)
+        if config.threads:
+            torch.set_num_threads(config.threads)
+        state = load_checkpoint(config.out / "last.pt", for_resume=True) if resume else None
+        if state is not None:  # the saved settings win; an explicit epochs may extend the run
+            saved = state["train_config"]
+            epochs = config.epochs if "epochs" in config.model_fields_set else saved["epochs"]
+            config = TrainConfig.model_validate({**saved, "epochs": epochs})
+        if self.dist.world > 1 and config.device == "cuda":
+            config = config.model_copy(update={"device": f"cuda:{os.environ.get('LOCAL_RANK', '0')}"})
+        self.config = config
+        self.device = torch.device(config.device)
+        self.classes = list(state["classes"]) if state else resolve_classes(config)
+        seed_everything(config.seed)
+        if state is not None:
+            self.model_cfg = model_config_from_dict(state["model_config"], str(config.out / "last.pt"))
+            model = build_model(self.model_cfg, len(self.classes))
+        elif config.init_from is not None:
+            model, self.model_cfg = model_from_checkpoint(config.init_from, self.classes)
+        else:
+            self.model_cfg = load_model_config(config.model_name)
+            model = build_model(self.model_cfg, len(self.classes))
+        if config.input_size and config.input_size != self.model_cfg.input_size:
+            self.model_cfg = self.model_cfg.model_copy(update={"input_size": config.input_size})
+            model.cfg = self.model_cfg
+        self.model = model.to(self.device)
+        size = self.model_cfg.input_size
+        self.train_set = CocoSegmentation(
+            config.data, config.train_split, self.classes, size, train=config.augment, seed=config.seed
+        )
+        if len(self.train_set) == 0:
+            raise InputError(f"{self.train_set.files.annotations}: the train split has no images")
+        self.val_set = self._val_set(size)
+        self.iters_per_epoch = math.ceil(
+            math.ceil(len(self.train_set) * config.repeat / self.dist.world) / config.batch_size
+        )
+        if config.max_iters:
+            self.iters_per_epoch = min(self.iters_per_epoch, config.max_iters)
+        self.criterion = YolactLoss(self.model_cfg)
+        self.optimizer = self._optimizer()
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, lr_factor(config, self.iters_per_epoch))
+        self.amp = config.amp and self.device.type == "cuda"
+        self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp)
+        self.epoch = 0
+        self.best_metric = -math.inf
+        self.bad_epochs = 0
+        self.history: list[dict[str, Any]] = []
+        self.iter_losses: list[float] = []
+        if state is not None:
+            self._restore(state)
+        self.ddp = DistributedDataParallel(self.model) if self.dist.world > 1 else None
+
+    def _val_set(self, size: int) -> CocoSegmentation | None:
+        split = self.config.val_split
+        if split is None or split not in available_splits(self.config.data):
+            return None
+        return CocoSegmentation(self.config.data, split, self.classes, size, train=False)
+
+    def _optimizer(self) -> torch.optim.Optimizer:
+        c = self.config
+        if c.optimizer == "adamw":
+            return torch.optim.AdamW(self.model.parameters(), lr=c.lr, weight_decay=c.weight_decay)
+        return torch.optim.SGD(self.model.parameters(), lr=c.lr, momentum=c.momentum, weight_decay=c.weight_decay)
+
+    def _restore(self, state: dict[str, Any]) -> None:
+        self.model.load_state_dict(state["model"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.scheduler.load_state_dict(state["scheduler"])
+        if state.get("scaler"):
+            self.scaler.load_state_dict(state["scaler"])
+        self.epoch = int(state["epoch"])
+        self.best_metric = float(state.get("best_metric", -math.inf))
+        self.bad_epochs = int(state.get("bad_epochs", 0))
+        self.history = list(state.get("history", []))
+        self.iter_losses = list(state.get("iter_losses", []))
+        restore_rng(state["rng"])
+
+    def state(self) -> dict[str, Any]:
+        """The full training state (the checkpoint payload)."""
+        return {
+            "model": self.model.state_dict(),
+            "model_config": self.model_cfg.model_dump(mode="json"),
+            "classes": self.classes,
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "scaler": self.scaler.state_dict() if self.amp else None,
+            "epoch": self.epoch,
+            "rng": capture_rng(),
+            "train_config": self.config.model_dump(mode="json"),
+            "best_metric": self.best_metric,
+            "bad_epochs": self.bad_epochs,
+            "history": self.history,
+            "iter_losses": self.iter_losses,
+        }
+
+    def check_data(self) -> dict[str, Any]:
+        """Print class statistics and bad annotations of the train / val splits; returns the split manifest.
+        InputError when an image or scene is in two splits (leakage)."""
+        splits = [self.config.train_split] + ([self.config.val_split] if self.val_set is not None else [])
+        for split in splits:
+            report = check_split(self.config.data, split, self.classes)
+            self.console.print(report_table(report, self.classes))
+            if report.problems:
+                first = report.problems[0]
+                self.console.print(
+                    f"[yellow]{len(report.problems)} annotation problem(s) in {split}[/], first: image "
+                    f"{first.image_id} annotation {first.annotation_id}: {first.kind}: {first.detail}"
+                )
+        manifest = manifest_of(self.config.data, seed=self.config.seed)
+        leaks = check_leakage(manifest)
+        if leaks:
+            raise InputError(f"{self.config.data}: split leakage: {leaks[0]} ({len(leaks)} in all)")
+        return manifest
+
+    def prepare_output(self) -> None:
+        """Check the data (unless disabled) and write the split manifest, resolved config and environment."""
+        out = self.config.out
+        if self.config.check_data:
+            write_json_atomic(out / "split_manifest.json", self.check_data())
+        resolved = {"train": self.config.model_dump(mode="json"), "model": self.model_cfg.model_dump(mode="json")}
+        write_json_atomic(out / "config.json", {**resolved, "classes": self.classes})
+        write_json_atomic(out / "environment.json", environment(self.config.device, self.dist.world))
+
+    def train_epoch(self) -> dict[str, float]:
+        """One epoch over this rank's share of the train split; returns mean loss terms (averaged over ranks)."""
+        c, net = self.config, self.ddp or self.model
+        self.model.train()
+        self.train_set.set_epoch(self.epoch)
+        order = epoch_order(len(self.train_set) * c.repeat, c.seed, self.epoch, self.dist)
+        order = [i % len(self.train_set) for i in order]
+        batches = [order[i : i + c.batch_size] for i in range(0, len(order), c.batch_size)][: self.iters_per_epoch]
+        loader = DataLoader(self.train_set, batch_sampler=batches, collate_fn=collate, num_workers=c.workers)
+        sums: dict[str, float] = {}
+        columns = [
+            TextColumn("[bold]epoch {task.fields[epoch]}"),
+            BarColumn(bar_width=20),
+            MofNCompleteColumn(),
+            TextColumn("{task.fields[rate]} it/s"),
+            TimeElapsedColumn(),
+            TextColumn("ETA"),
+            TimeRemainingColumn(),
+            TextColumn("{task.fields[losses]}"),
+        ]
+        with Progress(*columns, console=self.console, disable=not self.dist.main, transient=False) as progress:
+            task = progress.add_task(
+                "train", total=len(batches), epoch=f"{self.epoch + 1}/{c.epochs}", rate="-", losses=""
+            )
+            start = time.perf_counter()
+            for it, (images, targets, _) in enumerate(loader, 1):
+                losses = self._step(net, images, targets)
+                for k, v in losses.items():
+                    sums[k] = sums.get(k, 0.0) + v
+                self.iter_losses.append(losses["total"])
+                rate = it / max(time.perf_counter() - start, 1e-9)
+                text = " ".join(f"{LOSS_ABBREV.get(k, k)} {v:.2f}" for k, v in losses.items())
+                progress.update(task, advance=1, rate=f"{rate:.2f}", losses=text)
+        means = {k: v / len(batches) for k, v in sums.items()}
+        if self.dist.world > 1:
+            packed = torch.tensor(list(means.values()), dtype=torch.float64)
+            dist.all_reduce(packed)
+            means = dict(zip(means, (packed / self.dist.world).tolist(), strict=True))
+        return means
+
+    def _step(
+        self, net: torch.nn.Module, images: torch.Tensor, targets: list[dict[str, torch.Tensor]]
+    ) -> dict[str, float]:
+        images = images.to(self.device, non_blocking=True)
+        targets = [{k: v.to(self.device) for k, v in t.items()} for t in targets]
+        with torch.autocast(device_type=self.device.type, dtype=torch.float16, enabled=self.amp):
+            losses = self.criterion(net(images), targets)
+        total = losses["total"]
+        if not torch.isfinite(total):
+            raise SemcliError(f"training diverged: loss is {total.item()} at epoch {self.epoch + 1}")
+        self.optimizer.zero_grad(set_to_none=True)
+        self.scaler.scale(total).backward()
+        if self.config.grad_clip:
+            self.scaler.unscale_(self.optimizer)
+            torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.config.grad_clip)
+        self.scaler.step(self.optimizer)
+        self.scaler.update()
+        self.scheduler.step()
+        return {k: float(v.detach()) for k, v in losses.items()}
+
+    def validate(self) -> dict[str, float]:
+        """Mask and box AP on the validation split (empty without one)."""
+        if self.val_set is None:
+            return {}
+        metrics, _ = evaluate(self.model, self.val_set, device=str(self.device))
+        s, b = metrics["segm"], metrics["bbox"]
+        return {"mask_map": s.map, "mask_ap50": s.ap50, "mask_ap75": s.ap75, "box_map": b.map, "box_ap50": b.ap50}
+
+    def epoch_table(self, last: int = 10) -> Table:
+        """The per-epoch table of the last epochs: mean losses, validation AP in % (mask, box) and seconds."""
+        table = Table(title="epochs (loss: training means; AP: validation, %)", padding=(0, 1))
+        loss_keys = list(self.history[0]["losses"]) if self.history else []
+        val_cols = {"mask_map": "mask mAP", "mask_ap50": "AP50", "mask_ap75": "AP75", "box_map": "box mAP"}
+        val_cols["box_ap50"] = "AP50"
+        for col in ["ep", "lr", *(LOSS_ABBREV.get(k, k) for k in loss_keys), *val_cols.values(), "s"]:
+            table.add_column(col, justify="right")
+        for h in self.history[-last:]:
+            val = h.get("val", {})
+            table.add_row(
+                str(h["epoch"]),
+                f"{h['lr']:.0e}",
+                *(f"{h['losses'][k]:.2f}" for k in loss_keys),
+                *(f"{100 * val[k]:.1f}" if k in val else "-" for k in val_cols),
+                f"{h['seconds']:.0f}",
+            )
+        return table
+
+    def _selection_score(self, record: dict[str, Any]) -> float:
+        """Higher is better: validation mask mAP (plus a tie-breaking AP50 share), else the negative train loss."""
+        val = record.get("val")
+        if val:
+            return val["mask_map"] + 1e-3 * val["mask_ap50"]
+        return -record["losses"]["total"]
+
+    def fit(self) -> list[dict[str, Any]]:
+        """Train until config.epochs (or early stopping); returns the per-epoch history."""
+        out = self.config.out
+        if self.dist.main:
+            self.prepare_output()
+        while self.epoch < self.config.epochs:
+            start, cpu_start = time.perf_counter(), time.process_time()
+            losses = self.train_epoch()
+            train_cpu = time.process_time() - cpu_start
+            self.epoch += 1
+            stop = torch.zeros(1)
+            if self.dist.main:
+                record = {
+                    "epoch": self.epoch,
+                    "lr": self.optimizer.param_groups[0]["lr"],
+                    "iters": self.iters_per_epoch,
+                    "world_size": self.dist.world,
+                    "losses": losses,
+                    "val": self.validate(),
+                    "seconds": time.perf_counter() - start,
+                    "train_cpu_seconds": train_cpu,
+                }
+                self.history.append(record)
+                score = self._selection_score(record)
+                improved = score > self.best_metric
+                if improved:
+                    self.best_metric, self.bad_epochs = score, 0
+                else:
+                    self.bad_epochs += 1
+                state = self.state()
+                save_checkpoint(out / "last.pt", state)
+                if improved:
+                    save_checkpoint(out / "best.pt", state)
+                write_results_csv(self.history, out / "results.csv")
+                plot_curves(self.history, self.iter_losses, out)
+                self.console.print(self.epoch_table())
+                if self.config.patience and self.bad_epochs >= self.config.patience:
+                    self.console.print(f"early stopping: no better validation score for {self.bad_epochs} epochs")
+                    stop[0] = 1
+            if self.dist.world > 1:
+                dist.broadcast(stop, src=0)
+            if stop.item():
+                break
+        if self.dist.world > 1:
+            dist.barrier()
+        return self.history
