@@ -1,8 +1,9 @@
 """The map stages (semantic cloud + height computation + fusion) per frame: numba kernels vs plain NumPy.
 
 Scenes are the analytic floor/step of tests/map_scenes.py; map, depth range and pose noise are the defaults
-of configs/build_map.yaml (12 m x 12 m at 2 cm, 0.3-6 m, 0.2° rotation std). Timed with the thread's CPU
-clock, so other processes on the shared machine do not count; all kernels are single-threaded.
+of configs/build_map.yaml (12 m x 12 m at 2 cm, 0.3-6 m, 0.2° rotation std). The numba version reuses one
+workspace over the frames of a map, as the runner does. Timed with the thread's CPU clock, so other processes on
+the shared machine do not count; all kernels are single-threaded.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from semcli.pipeline.frame import CameraIntrinsics, Frame
 from semcli.pipeline.fusion import FusionParams, fuse
 from semcli.pipeline.grid import ElevationMap, GridGeometry
 from semcli.pipeline.height import SensorNoiseModel, compute_heights
+from semcli.pipeline.workspace import Workspace
 
 MIN_DEPTH, MAX_DEPTH = 0.3, 6.0
 ROTATION_COV = np.eye(3) * np.deg2rad(0.2) ** 2
@@ -38,13 +40,16 @@ def _grid() -> ElevationMap:
     return ElevationMap(GridGeometry(rows=600, cols=600, resolution=0.02, origin_xy=(-1.0, -6.0)))
 
 
-def _numba_frame(frame: Frame, emap: ElevationMap) -> None:
-    cloud = semantic_cloud(frame, frame.ground_truth.class_image, min_depth=MIN_DEPTH, max_depth=MAX_DEPTH)
-    meas = compute_heights(cloud, frame.pose, ROTATION_COV, NOISE, frame.depth_to_color)
-    fuse(emap, meas, PARAMS)
+def _numba_frame(frame: Frame, emap: ElevationMap, ws: Workspace) -> None:
+    """The three stages as the runner calls them: one workspace reused over the frames of a map."""
+    cloud = semantic_cloud(
+        frame, frame.ground_truth.class_image, min_depth=MIN_DEPTH, max_depth=MAX_DEPTH, workspace=ws
+    )
+    meas = compute_heights(cloud, frame.pose, ROTATION_COV, NOISE, frame.depth_to_color, workspace=ws)
+    fuse(emap, meas, PARAMS, workspace=ws)
 
 
-def _numpy_frame(frame: Frame, emap: ElevationMap) -> None:
+def _numpy_frame(frame: Frame, emap: ElevationMap, ws: Workspace) -> None:
     pc, pd, labels = numpy_cloud(frame, frame.ground_truth.class_image, MIN_DEPTH, MAX_DEPTH)
     noise = (NOISE.a, NOISE.b, NOISE.c, NOISE.d, NOISE.e, NOISE.lateral)
     x, y, h, var = numpy_heights(pc, pd, frame.pose, ROTATION_COV, noise, frame.depth_to_color)
@@ -56,7 +61,10 @@ def _numpy_frame(frame: Frame, emap: ElevationMap) -> None:
     )  # fmt: skip
 
 
-IMPLEMENTATIONS: dict[str, Callable[[Frame, ElevationMap], None]] = {"numba": _numba_frame, "numpy": _numpy_frame}
+IMPLEMENTATIONS: dict[str, Callable[[Frame, ElevationMap, Workspace], None]] = {
+    "numba": _numba_frame,
+    "numpy": _numpy_frame,
+}
 
 
 @pytest.mark.benchmark(timer=time.thread_time)  # CPU time of this thread: robust on the shared 2-core machine
@@ -65,11 +73,11 @@ IMPLEMENTATIONS: dict[str, Callable[[Frame, ElevationMap], None]] = {"numba": _n
 def test_map_stages(benchmark: Any, case: str, impl: str) -> None:
     scene, intrinsics = CASES[case]
     frame = scene.frame(intrinsics)
-    emap = _grid()
+    emap, ws = _grid(), Workspace()
     run = IMPLEMENTATIONS[impl]
-    run(frame, emap)  # compile / warm up
+    run(frame, emap, ws)  # compile / warm up
     benchmark.group = f"map stages {case}"
     points = int(np.count_nonzero((frame.depth >= MIN_DEPTH) & (frame.depth <= MAX_DEPTH)))
     benchmark.extra_info["points"] = MAP_STAGE_POINTS[case] = points
-    benchmark.pedantic(run, args=(frame, emap), rounds=30 if impl == "numba" else 5, warmup_rounds=1)
+    benchmark.pedantic(run, args=(frame, emap, ws), rounds=30 if impl == "numba" else 5, warmup_rounds=1)
     MAP_STAGE_MEANS[(case, impl)] = benchmark.stats.stats.mean

@@ -97,3 +97,22 @@ def test_write_ply_reads_back(tmp_path: Path) -> None:
     write_ply(path, SemanticCloud(points, labels, points), palette=palette)
     rec = np.frombuffer(path.read_bytes().split(b"end_header\n", 1)[1], dtype=rec.dtype)
     assert rec["rgb"].tolist() == [[0, 0, 0], [9, 8, 7], [0, 0, 0]]
+
+
+@pytest.mark.parametrize("aligned", [True, False])
+def test_stride_equals_stride_one_with_the_skipped_pixels_invalid(aligned: bool) -> None:
+    kd = CameraIntrinsics(width=9, height=7, fx=6.0, fy=5.0, cx=4.2, cy=2.9)
+    kc = kd if aligned else CameraIntrinsics(width=12, height=9, fx=7.0, fy=7.0, cx=5.5, cy=4.0)
+    extr = RigidTransform.identity() if aligned else RigidTransform(np.eye(3), np.array([0.02, -0.01, 0.0]))
+    depth = np.random.default_rng(2).uniform(1.0, 3.0, (7, 9))
+    kept = np.zeros_like(depth)
+    kept[::3, ::3] = depth[::3, ::3]  # the pixels stride 3 visits; the others invalid
+    labels = _pixel_ids(kc)
+    strided = semantic_cloud(_frame(depth, kd, kc, extr, aligned), labels, stride=3, with_color=True)
+    masked = semantic_cloud(_frame(kept, kd, kc, extr, aligned), labels, stride=1, with_color=True)
+    assert len(strided) == 9
+    np.testing.assert_array_equal(strided.points, masked.points)
+    np.testing.assert_array_equal(strided.depth_points, masked.depth_points)
+    np.testing.assert_array_equal(strided.labels, masked.labels)
+    assert strided.colors is not None and masked.colors is not None
+    np.testing.assert_array_equal(strided.colors, masked.colors)

@@ -16,8 +16,9 @@ from pathlib import Path
 import numpy as np
 
 from semcli.errors import InputError
-from semcli.pipeline.frame import CameraIntrinsics, Frame
+from semcli.pipeline.frame import Frame
 from semcli.pipeline.kernels import cloud_kernel
+from semcli.pipeline.workspace import Workspace
 
 
 @dataclass(frozen=True)
@@ -38,10 +39,6 @@ class SemanticCloud:
         return int(self.points.shape[0])
 
 
-def _fxfycxcy(k: CameraIntrinsics) -> np.ndarray:
-    return np.array([k.fx, k.fy, k.cx, k.cy], np.float64)
-
-
 def semantic_cloud(
     frame: Frame,
     class_image: np.ndarray,
@@ -50,10 +47,12 @@ def semantic_cloud(
     min_depth: float = 0.1,
     max_depth: float = 10.0,
     with_color: bool = False,
+    workspace: Workspace | None = None,
 ) -> SemanticCloud:
     """Label every ``stride``-th depth pixel of ``frame`` with the class image (aligned to the color image).
 
-    ``with_color`` also samples the RGB of each point (for the PLY export).
+    ``with_color`` also samples the RGB of each point (for the PLY export). With a ``workspace`` the cloud's
+    arrays are views into it (valid until its next frame) instead of new arrays.
     """
     if stride < 1:
         raise InputError(f"cloud stride must be >= 1, got {stride}")
@@ -68,25 +67,36 @@ def semantic_cloud(
         )
     want_color = with_color and frame.color is not None
     color = np.ascontiguousarray(frame.color, np.uint8) if want_color else np.zeros((1, 1, 3), np.uint8)
-    capacity = len(range(0, depth.shape[0], stride)) * len(range(0, depth.shape[1], stride))
-    points = np.empty((3, capacity), np.float32)  # x, y, z rows: the height kernels read them as SIMD streams
-    depth_points = points if frame.aligned else np.empty((3, capacity), np.float32)
-    labels = np.empty(capacity, np.uint8)
-    colors = np.empty((capacity if want_color else 1, 3), np.uint8)
+    kd = frame.depth_intrinsics
+    ray_x = ((np.arange(0, depth.shape[1], stride) - kd.cx) / kd.fx).astype(np.float32)  # X = ray_x[u]·Z
+    ray_y = ((np.arange(0, depth.shape[0], stride) - kd.cy) / kd.fy).astype(np.float32)  # Y = ray_y[v]·Z
+    if stride > 1:  # the kernel walks every pixel it is given: hand it the sub-sampled images
+        depth = np.ascontiguousarray(depth[::stride, ::stride])
+        if frame.aligned:  # the class and color pixels are the depth pixels
+            class_image = class_image[::stride, ::stride]
+            color = color[::stride, ::stride] if want_color else color
+    capacity = depth.size
+    ws = Workspace() if workspace is None else workspace
+    points = ws.array("cloud.points", (3, capacity), np.float32)  # x, y, z rows: SIMD streams for the height kernel
+    depth_points = points if frame.aligned else ws.array("cloud.depth_points", (3, capacity), np.float32)
+    labels = ws.array("cloud.labels", (capacity,), np.uint8)
+    colors = ws.array("cloud.colors", (capacity if want_color else 1, 3), np.uint8)
     n = cloud_kernel(
         depth,
-        _fxfycxcy(frame.depth_intrinsics),
+        ray_x,
+        ray_y,
         np.ascontiguousarray(frame.depth_to_color.rotation, np.float64),
         np.ascontiguousarray(frame.depth_to_color.translation, np.float64),
-        _fxfycxcy(kc),
+        np.array([kc.fx, kc.fy, kc.cx, kc.cy], np.float64),
         np.ascontiguousarray(class_image, np.uint8),
-        color,
-        stride,
+        np.ascontiguousarray(color),
         float(min_depth),
         float(max_depth),
         frame.aligned,
         want_color,
-        points,
+        points[0],
+        points[1],
+        points[2],
         depth_points,
         labels,
         colors,

@@ -31,7 +31,8 @@ import numpy as np
 
 from semcli.pipeline.grid import ElevationMap
 from semcli.pipeline.height import HeightMeasurements
-from semcli.pipeline.kernels import POLICY_INFLATE, POLICY_KEEP_HIGHER, cell_index, fuse_cells
+from semcli.pipeline.kernels import POLICY_INFLATE, POLICY_KEEP_HIGHER, accumulate_cells, cell_index, update_cells
+from semcli.pipeline.workspace import Workspace
 
 _POLICIES = {"inflate": POLICY_INFLATE, "keep_higher": POLICY_KEEP_HIGHER}
 
@@ -65,25 +66,41 @@ class FusionParams:
             raise ValueError("class_decay must be in (0, 1]")
 
 
-def fuse(emap: ElevationMap, meas: HeightMeasurements, params: FusionParams) -> None:
-    """Fuse one frame's height measurements into ``emap`` in place (height, variance, count, class evidence)."""
+def fuse(
+    emap: ElevationMap, meas: HeightMeasurements, params: FusionParams, workspace: Workspace | None = None
+) -> None:
+    """Fuse one frame's height measurements into ``emap`` in place (height, variance, count, class evidence).
+
+    The points are indexed into cells, summed per touched cell, then every touched cell gets one update. A
+    ``workspace`` reused over a map's frames keeps the scratch (an int32 per map cell plus the sums of the cells
+    one frame touches) instead of allocating it per frame."""
     geo = emap.geometry
-    if len(meas) == 0:
+    n = len(meas)
+    if n == 0:
         return
+    ws = Workspace() if workspace is None else workspace
+    capacity = min(n, geo.rows * geo.cols)
     x, y, h, var = (np.ascontiguousarray(a, np.float32) for a in (meas.x, meas.y, meas.height, meas.variance))
-    flat = np.empty(len(meas), np.int32)
+    flat = ws.array("fusion.flat", (n,), np.int32)
+    weight = ws.array("fusion.weight", (n,), np.float32)
     ox, oy = (float(v) for v in geo.origin_xy)
-    cell_index(x, y, h, var, ox, oy, float(geo.resolution), geo.rows, geo.cols, flat)
-    fuse_cells(
-        flat,
-        h,
-        var,
-        np.ascontiguousarray(meas.labels, np.uint8),
-        emap.height,
-        emap.variance,
-        emap.count,
-        emap.class_evidence,
-        np.empty(geo.rows * geo.cols, np.int32),
+    cell_index(x, y, h, var, ox, oy, float(geo.resolution), geo.rows, geo.cols, flat, weight)
+    slot = ws.array("fusion.slot", (geo.rows * geo.cols,), np.int32, fill=-1)
+    cells = ws.array("fusion.cells", (capacity,), np.int32)
+    sums = ws.array("fusion.sums", (capacity, 2), np.float64)
+    nclass = emap.class_evidence.shape[2]
+    votes = ws.array("fusion.votes", (capacity, nclass), np.int32)
+    touched = accumulate_cells(flat, h, weight, np.ascontiguousarray(meas.labels, np.uint8), slot, cells, sums, votes)
+    update_cells(
+        touched,
+        slot,
+        cells,
+        sums,
+        votes,
+        emap.height.reshape(-1),
+        emap.variance.reshape(-1),
+        emap.count.reshape(-1),
+        emap.class_evidence.reshape(-1, nclass),
         params.initial_variance,
         float(np.float32(params.min_variance)),  # the layer is float32: clamp to values it holds exactly
         float(np.float32(params.max_variance)),

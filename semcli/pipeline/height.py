@@ -13,13 +13,14 @@ Height p = P·(R_map_color · r + t) with P = [0 0 1] (the map frame is gravity-
 
 from __future__ import annotations
 
-from dataclasses import astuple, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 
 from semcli.pipeline.cloud import SemanticCloud
 from semcli.pipeline.frame import RigidTransform
-from semcli.pipeline.kernels import add_pose_variance, affine_row, sensor_variance
+from semcli.pipeline.kernels import height_kernel
+from semcli.pipeline.workspace import Workspace
 
 D455_BASELINE_M = 0.095
 """Stereo baseline of the D455 (Intel RealSense D400 series datasheet)."""
@@ -80,21 +81,21 @@ def compute_heights(
     rotation_cov: np.ndarray,
     noise: SensorNoiseModel,
     depth_to_color: RigidTransform,
+    workspace: Workspace | None = None,
 ) -> HeightMeasurements:
-    """Map-frame positions, heights and height variances of the cloud's points (see the module docstring)."""
+    """Map-frame positions, heights and height variances of the cloud's points (see the module docstring).
+
+    With a ``workspace`` the results are views into it (valid until its next frame) instead of new arrays."""
     rot = np.asarray(pose_map_color.rotation, np.float64)
-    t = np.asarray(pose_map_color.translation, np.float64)
-    cov = np.asarray(rotation_cov, np.float64).reshape(3, 3)
     xc, yc, zc = _rows(cloud.points)
     xd, yd, zd = (xc, yc, zc) if cloud.depth_points is cloud.points else _rows(cloud.depth_points)
-    out = np.empty((4, len(cloud)), np.float32)
-    x, y, h, var = out
-    for k, row in enumerate((x, y, h)):
-        affine_row(xc, yc, zc, np.ascontiguousarray(rot[k]), float(t[k]), row)
+    ws = Workspace() if workspace is None else workspace
+    x, y, h, var = ws.array("height.out", (4, len(cloud)), np.float32)
     j_s = (rot[2][:, None] * np.asarray(depth_to_color.rotation, np.float64)).sum(axis=0)  # P·R_map_depth, no BLAS
-    sensor_variance(xd, yd, zd, np.array(astuple(noise), np.float64), j_s, var)
-    if np.any(cov != 0.0):
-        add_pose_variance(xc, yc, zc, np.ascontiguousarray(rot[2]), cov, var)
+    coefficients = np.array([noise.a, noise.b, noise.c, noise.d, noise.e, noise.lateral])
+    cov = np.asarray(rotation_cov, np.float64).reshape(3, 3)
+    t = np.asarray(pose_map_color.translation, np.float64)
+    height_kernel(xc, yc, zc, xd, yd, zd, np.ascontiguousarray(rot), t, coefficients, j_s, cov, x, y, h, var)
     return HeightMeasurements(x, y, h, var, cloud.labels)
 
 

@@ -3,9 +3,10 @@
 Compiled in nopython mode with ``cache=True`` (once per machine) and without fastmath, so results follow
 IEEE arithmetic; ``error_model="numpy"`` only drops Python's division-by-zero check (x/0 gives inf/nan as
 in NumPy), which is what lets LLVM vectorise the loops. Points are passed as separate x/y/z rows (structure
-of arrays) and each height loop writes one output, so those are plain SIMD loops; the cloud and fusion
-passes are scalar (compaction, scatter into cells). The wrappers in cloud.py / height.py / fusion.py own the
-API; these functions only do arithmetic on arrays.
+of arrays) in float32; the height kernel is one SIMD loop that reads each point once and writes x, y, height
+and variance; the cloud pass compacts valid pixels and the fusion pass scatters runs of points into cells
+(scalar). The wrappers in cloud.py / height.py / fusion.py own the API and the reusable output arrays
+(workspace.py); these functions only do arithmetic on arrays they are given, so they allocate nothing.
 """
 
 from __future__ import annotations
@@ -26,52 +27,54 @@ _JIT = {"cache": True, "error_model": "numpy"}
 @njit(**_JIT)
 def cloud_kernel(
     depth: np.ndarray,
-    kd: np.ndarray,
+    ray_x: np.ndarray,
+    ray_y: np.ndarray,
     rotation: np.ndarray,
     translation: np.ndarray,
     kc: np.ndarray,
     class_image: np.ndarray,
     color: np.ndarray,
-    stride: int,
     min_depth: float,
     max_depth: float,
     aligned: bool,
     want_color: bool,
-    points: np.ndarray,
+    xs: np.ndarray,
+    ys: np.ndarray,
+    zs: np.ndarray,
     depth_points: np.ndarray,
     labels: np.ndarray,
     colors: np.ndarray,
 ) -> int:
     """Back-project valid depth pixels, move them into the color frame and label them; returns the point count.
 
-    ``kd``/``kc`` are (fx, fy, cx, cy) of depth / color; ``points``/``depth_points`` are (3, capacity) rows.
-    Aligned: the class pixel is the depth pixel and ``depth_points`` is not written (the caller aliases it).
+    Pixel (v, u) of ``depth`` has the ray (ray_x[u], ray_y[v], 1) in the depth frame; ``kc`` is the color
+    (fx, fy, cx, cy). Writes the color-frame points to xs/ys/zs and, unaligned, the depth-frame points to the
+    (3, capacity) ``depth_points``. Aligned: the class (and color) pixel is the depth pixel.
     """
-    fx, fy, cx, cy = kd[0], kd[1], kd[2], kd[3]
     fxc, fyc, cxc, cyc = kc[0], kc[1], kc[2], kc[3]
     hc, wc = class_image.shape
-    ray_x = ((np.arange(depth.shape[1]) - cx) / fx).astype(np.float32)  # X = ray_x[u]·Z, Y = ray_y[v]·Z
-    ray_y = ((np.arange(depth.shape[0]) - cy) / fy).astype(np.float32)
     lo, hi = np.float32(min_depth), np.float32(max_depth)
-    xs, ys, zs = points[0], points[1], points[2]
     n = 0
-    if aligned:  # every pixel is written at n and kept by advancing n: no branch per pixel
-        for v in range(0, depth.shape[0], stride):
+    if aligned:  # every pixel of a row is written at n + m and kept by advancing m: no branch per pixel
+        for v in range(depth.shape[0]):
             drow, crow, ry = depth[v], class_image[v], ray_y[v]
-            for u in range(0, depth.shape[1], stride):
+            m = 0  # the row's count in a register, so the stores do not wait for n
+            for u in range(depth.shape[1]):
                 z = drow[u]
-                xs[n] = ray_x[u] * z
-                ys[n] = ry * z
-                zs[n] = z
-                labels[n] = crow[u]
+                k = n + m
+                xs[k] = ray_x[u] * z
+                ys[k] = ry * z
+                zs[k] = z
+                labels[k] = crow[u]
                 if want_color:
-                    colors[n, 0] = color[v, u, 0]
-                    colors[n, 1] = color[v, u, 1]
-                    colors[n, 2] = color[v, u, 2]
-                n += (z >= lo) & (z <= hi)  # false for nan
+                    colors[k, 0] = color[v, u, 0]
+                    colors[k, 1] = color[v, u, 1]
+                    colors[k, 2] = color[v, u, 2]
+                m += (z >= lo) & (z <= hi)  # false for nan
+            n += m
         return n
-    for v in range(0, depth.shape[0], stride):
-        for u in range(0, depth.shape[1], stride):
+    for v in range(depth.shape[0]):
+        for u in range(depth.shape[1]):
             z = depth[v, u]
             if not (z >= lo and z <= hi):  # also rejects nan
                 continue
@@ -104,51 +107,83 @@ def cloud_kernel(
 
 
 @njit(**_JIT)
-def affine_row(x: np.ndarray, y: np.ndarray, z: np.ndarray, r: np.ndarray, t: float, out: np.ndarray) -> None:
-    """out = r·(x, y, z) + t per point: one row of a rigid transform."""
-    r0, r1, r2 = r[0], r[1], r[2]
-    for i in range(x.shape[0]):
-        out[i] = r0 * x[i] + r1 * y[i] + r2 * z[i] + t
-
-
-@njit(**_JIT)
-def sensor_variance(
-    xd: np.ndarray, yd: np.ndarray, zd: np.ndarray, noise: np.ndarray, g: np.ndarray, out: np.ndarray
+def height_kernel(
+    xc: np.ndarray,
+    yc: np.ndarray,
+    zc: np.ndarray,
+    xd: np.ndarray,
+    yd: np.ndarray,
+    zd: np.ndarray,
+    rotation: np.ndarray,
+    translation: np.ndarray,
+    noise: np.ndarray,
+    g: np.ndarray,
+    cov: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    h: np.ndarray,
+    var: np.ndarray,
 ) -> None:
-    """out = J_S Σ_S J_Sᵀ = σ_ax²·(g·r)² + σ_lat²·(g_x² + g_y²), r = (x/z, y/z, 1), g = J_S in the depth frame."""
+    """x, y, height and variance of every point in one pass (float32 SIMD; see _measure).
+
+    (xc, yc, zc) / (xd, yd, zd) are the points in the color / depth frame; ``noise`` is (a, b, c, d, e, lateral).
+    """
     f = np.float32
+    pose = (
+        f(rotation[0, 0]), f(rotation[0, 1]), f(rotation[0, 2]), f(translation[0]),
+        f(rotation[1, 0]), f(rotation[1, 1]), f(rotation[1, 2]), f(translation[1]),
+        f(rotation[2, 0]), f(rotation[2, 1]), f(rotation[2, 2]), f(translation[2]),
+    )  # fmt: skip
     a, b, c, d, e, lat = f(noise[0]), f(noise[1]), f(noise[2]), f(noise[3]), f(noise[4]), f(noise[5])
     g0, g1, g2 = f(g[0]), f(g[1]), f(g[2])
-    lat_gain = g0 * g0 + g1 * g1
-    if d == 0.0:
-        for i in range(zd.shape[0]):
+    sensor = (g0, g1, g2, lat * lat * (g0 * g0 + g1 * g1))
+    rot_cov = (f(cov[0, 0]), f(cov[1, 1]), f(cov[2, 2]), f(2.0 * cov[0, 1]), f(2.0 * cov[0, 2]), f(2.0 * cov[1, 2]))
+    if d == 0.0:  # two loops, so that the common model without the power term stays a plain SIMD loop
+        for i in range(h.shape[0]):
             z = zd[i]
             sa = a + b * (z - c) * (z - c)
-            along = (g0 * xd[i] + g1 * yd[i]) / z + g2
-            out[i] = sa * sa * along * along + lat * lat * z * z * lat_gain
+            x[i], y[i], h[i], var[i] = _measure(xc[i], yc[i], zc[i], xd[i], yd[i], z, sa, pose, sensor, rot_cov)
     else:
-        for i in range(zd.shape[0]):
+        for i in range(h.shape[0]):
             z = zd[i]
             sa = a + b * (z - c) * (z - c) + d * z**e
-            along = (g0 * xd[i] + g1 * yd[i]) / z + g2
-            out[i] = sa * sa * along * along + lat * lat * z * z * lat_gain
+            x[i], y[i], h[i], var[i] = _measure(xc[i], yc[i], zc[i], xd[i], yd[i], z, sa, pose, sensor, rot_cov)
 
 
 @njit(**_JIT)
-def add_pose_variance(
-    x: np.ndarray, y: np.ndarray, z: np.ndarray, m: np.ndarray, cov: np.ndarray, out: np.ndarray
-) -> None:
-    """out += J_Φ Σ_Φ J_Φᵀ with J_Φ = m·[p]× (m the height row of R_map_color), i.e. the vector p × m."""
-    f = np.float32
-    m0, m1, m2 = f(m[0]), f(m[1]), f(m[2])
-    c00, c11, c22 = f(cov[0, 0]), f(cov[1, 1]), f(cov[2, 2])
-    c01, c02, c12 = f(2.0 * cov[0, 1]), f(2.0 * cov[0, 2]), f(2.0 * cov[1, 2])
-    for i in range(x.shape[0]):
-        px, py, pz = x[i], y[i], z[i]
-        j0 = py * m2 - pz * m1
-        j1 = pz * m0 - px * m2
-        j2 = px * m1 - py * m0
-        out[i] += c00 * j0 * j0 + c11 * j1 * j1 + c22 * j2 * j2 + c01 * j0 * j1 + c02 * j0 * j2 + c12 * j1 * j2
+def _measure(
+    px: float,
+    py: float,
+    pz: float,
+    xd: float,
+    yd: float,
+    zd: float,
+    sa: float,
+    pose: tuple[float, ...],
+    sensor: tuple[float, float, float, float],
+    cov: tuple[float, float, float, float, float, float],
+) -> tuple[float, float, float, float]:
+    """Map x, y, height and σp² of one point p (color frame; (xd, yd, zd) in the depth frame, axial std ``sa``).
+
+    (x, y, height) = R_map_color·p + t (``pose``: the rows of R, each followed by t); σp² = σ_ax²·(g·r)² +
+    σ_lat²·(g_x² + g_y²) (J_S Σ_S J_Sᵀ; r = (xd/zd, yd/zd, 1) the ray, g = J_S; ``sensor`` = g, σ_lat²-gain) plus
+    J_Φ Σ_Φ J_Φᵀ with J_Φ = m·[p]× = p × m, m the height row of R (``cov``: Σ_Φ's diagonal, then twice 01, 02, 12).
+    """
+    r00, r01, r02, t0, r10, r11, r12, t1, m0, m1, m2, t2 = pose
+    g0, g1, g2, lat_gain = sensor
+    c00, c11, c22, c01, c02, c12 = cov
+    along = (g0 * xd + g1 * yd) / zd + g2
+    j0 = py * m2 - pz * m1
+    j1 = pz * m0 - px * m2
+    j2 = px * m1 - py * m0
+    var = sa * sa * along * along + lat_gain * zd * zd
+    var += c00 * j0 * j0 + c11 * j1 * j1 + c22 * j2 * j2 + c01 * j0 * j1 + c02 * j0 * j2 + c12 * j1 * j2
+    return (
+        r00 * px + r01 * py + r02 * pz + t0,
+        r10 * px + r11 * py + r12 * pz + t1,
+        m0 * px + m1 * py + m2 * pz + t2,
+        var,
+    )
 
 
 @njit(**_JIT)
@@ -163,9 +198,11 @@ def cell_index(
     rows: int,
     cols: int,
     out: np.ndarray,
+    weight: np.ndarray,
 ) -> None:
     """out = row·cols + col of each point's grid cell, −1 outside the grid or for a non-finite/non-positive
-    measurement. float32 arithmetic, as grid.GridGeometry.cell_of does on float32 coordinates."""
+    measurement, and weight = 1/σ². float32 arithmetic, as grid.GridGeometry.cell_of does on float32 coordinates
+    (a SIMD loop)."""
     ox, oy, res = np.float32(origin_x), np.float32(origin_y), np.float32(resolution)
     fr, fc = np.float32(rows), np.float32(cols)
     for i in range(x.shape[0]):
@@ -173,89 +210,71 @@ def cell_index(
         row = np.floor((y[i] - oy) / res)
         ok = (row >= 0) & (row < fr) & (col >= 0) & (col < fc) & (var[i] > 0) & (np.abs(h[i]) < np.inf)
         out[i] = np.int32(row) * cols + np.int32(col) if ok else -1
+        weight[i] = np.float32(1.0) / var[i]
 
 
 @njit(**_JIT)
-def fuse_cells(
+def accumulate_cells(
     flat: np.ndarray,
     h: np.ndarray,
-    var: np.ndarray,
+    w: np.ndarray,
     labels: np.ndarray,
-    height: np.ndarray,
-    variance: np.ndarray,
-    count: np.ndarray,
-    evidence: np.ndarray,
     slot: np.ndarray,
-    initial_variance: float,
-    min_variance: float,
-    max_variance: float,
-    gate: float,
-    policy: int,
-    multi_height_noise: float,
-    class_decay: float,
+    cells: np.ndarray,
+    sums: np.ndarray,
+    votes: np.ndarray,
 ) -> int:
-    """Fuse one frame of measurements (``flat``: cell per point, see cell_index) into the layers in place.
+    """Sums of the cells the points fall in (``flat``: cell per point, ``w`` = 1/σ², see cell_index); returns how
+    many cells.
 
-    ``slot`` is a scratch int32 array of rows·cols entries whose content does not matter on entry: the first
-    pass marks the touched cells, the second numbers them, the third accumulates each cell's inverse-variance
-    sums and class votes, then every touched cell gets one Kalman update with the frame's combined measurement.
-    Returns the number of cells touched.
-    """
-    nclass = evidence.shape[2]
-    n = flat.shape[0]
-    for i in range(n):
-        if flat[i] >= 0:
-            slot[flat[i]] = -1
+    ``slot`` (rows·cols int32) must be −1 everywhere: the touched cells are numbered k in order of first touch
+    (``slot[cell] = k``, ``cells[k] = cell``) and get ``sums[k] = (Σw, Σw·p)`` and ``votes[k]`` = points per
+    class; update_cells resets ``slot``. Capacity ≥ min(points, rows·cols). Consecutive points in one cell
+    (neighbouring pixels) look the cell up once and are summed in registers, as are their votes while the label
+    stays the same."""
+    nclass = votes.shape[1]
     touched = 0
-    for i in range(n):
-        cell = flat[i]
-        if cell >= 0 and slot[cell] < 0:
-            slot[cell] = touched
-            touched += 1
-    cells = np.empty(touched, np.int64)
-    weight = np.zeros(touched)
-    weighted = np.zeros(touched)
-    npts = np.zeros(touched, np.int64)
-    votes = np.zeros((touched, nclass), np.int32)
-    # runs of consecutive points in one cell (neighbouring pixels) are summed in registers first
-    run_cell, run_w, run_wh, run_n = -1, 0.0, 0.0, 0
-    run_votes = np.zeros(nclass, np.int32)
+    run_cell, k, run_w, run_wh = -1, 0, 0.0, 0.0
+    run_lab, run_votes = 0, 0
+    n = flat.shape[0]
     for i in range(n + 1):
-        cell = flat[i] if i < n else -2  # -2: a sentinel that flushes the last run
+        cell, lab = (flat[i], labels[i]) if i < n else (-2, 0)  # -2: a sentinel that flushes the last run
         if cell == -1:
             continue
+        lab = lab if lab < nclass else 0
+        if cell != run_cell or lab != run_lab:
+            if run_cell >= 0:
+                votes[k, run_lab] += run_votes
+            run_lab, run_votes = lab, 0
         if cell != run_cell:
-            if run_cell >= 0:  # a run is summed in registers, then added to its cell
-                k = slot[run_cell]
-                cells[k] = run_cell
-                weight[k] += run_w
-                weighted[k] += run_wh
-                npts[k] += run_n
+            if run_cell >= 0:
+                sums[k, 0] += run_w
+                sums[k, 1] += run_wh
+            if cell < 0:
+                break
+            k = slot[cell]
+            if k < 0:  # the cell's first point this frame
+                k = touched
+                touched += 1
+                slot[cell] = k
+                cells[k] = cell
+                sums[k, 0], sums[k, 1] = 0.0, 0.0
                 for j in range(nclass):
-                    votes[k, j] += run_votes[j]
-                    run_votes[j] = 0
-            run_cell, run_w, run_wh, run_n = cell, 0.0, 0.0, 0
-        if cell >= 0:
-            w = float(np.float32(1.0) / var[i])
-            run_w += w
-            run_wh += w * float(h[i])
-            run_n += 1
-            lab = labels[i]
-            run_votes[lab if lab < nclass else 0] += 1
-    update_cells(
-        cells, weight, weighted, npts, votes, height.reshape(-1), variance.reshape(-1), count.reshape(-1),
-        evidence.reshape(-1, nclass),
-        initial_variance, min_variance, max_variance, gate, policy, multi_height_noise, class_decay,
-    )  # fmt: skip
+                    votes[k, j] = 0
+            run_cell, run_w, run_wh = cell, 0.0, 0.0
+        wi = float(w[i])
+        run_w += wi
+        run_wh += wi * float(h[i])
+        run_votes += 1
     return touched
 
 
 @njit(**_JIT)
 def update_cells(
+    touched: int,
+    slot: np.ndarray,
     cells: np.ndarray,
-    weight: np.ndarray,
-    weighted: np.ndarray,
-    npts: np.ndarray,
+    sums: np.ndarray,
     votes: np.ndarray,
     height: np.ndarray,
     variance: np.ndarray,
@@ -269,14 +288,18 @@ def update_cells(
     multi_height_noise: float,
     class_decay: float,
 ) -> None:
-    """One gated, clamped Kalman update and one decayed evidence update per touched cell (see fusion.py).
-
-    The layers come flattened (cell = row·cols + col), which spares two integer divisions per cell."""
+    """One gated, clamped Kalman update and one decayed evidence update per cell accumulate_cells touched (see
+    fusion.py), resetting their ``slot`` to −1. The layers come flattened (cell = row·cols + col), which spares
+    two integer divisions per cell."""
     nclass = evidence.shape[1]
-    for k in range(cells.shape[0]):
+    for k in range(touched):
         c = cells[k]
-        mvar = 1.0 / weight[k]
-        meas = weighted[k] * mvar
+        slot[c] = -1
+        mvar = 1.0 / sums[k, 0]
+        meas = sums[k, 1] * mvar
+        npts = 0
+        for j in range(nclass):
+            npts += votes[k, j]
         prior = float(height[c])
         pvar = float(variance[c])
         accept = True
@@ -296,8 +319,10 @@ def update_cells(
             new_var = (1.0 - gain) * pvar
             height[c] = prior + gain * (meas - prior)
             variance[c] = min(max(new_var, min_variance), max_variance)
-            count[c] += npts[k]
-        inv = 1.0 / npts[k]
+            count[c] += npts
+        inv = 1.0 / npts
         for j in range(nclass):
-            ev = class_decay * evidence[c, j] + float(votes[k, j]) * inv
-            evidence[c, j] = ev if ev > EVIDENCE_FLOOR else 0.0
+            old, vote = evidence[c, j], votes[k, j]
+            if old != 0.0 or vote != 0:  # most classes are never seen in a cell: leave their zeros alone
+                ev = class_decay * old + float(vote) * inv
+                evidence[c, j] = ev if ev > EVIDENCE_FLOOR else 0.0

@@ -37,6 +37,7 @@ from semcli.pipeline.height import SensorNoiseModel, compute_heights
 from semcli.pipeline.pose import gravity_pose, static_pose
 from semcli.pipeline.segment import Segmenter
 from semcli.pipeline.timing import STAGES
+from semcli.pipeline.workspace import Workspace
 
 SKIP_NO_POSE = "no pose on /tf"
 SKIP_NO_IMU = "no IMU sample yet"
@@ -176,7 +177,8 @@ def run_pipeline(
 ) -> RunResult:
     """Map ``frames`` with ``cfg``: every selected frame through the four timed stages into one ElevationMap.
 
-    ``console`` shows a progress bar; ``on_cloud`` receives each frame's cloud outside the timed stages;
+    ``console`` shows a progress bar; ``on_cloud`` receives each frame's cloud outside the timed stages (its
+    arrays live in the run's workspace: copy what must outlive the call);
     ``needs_color`` (a model segmenter) skips and counts depth frames that came without a color image.
     """
     noise, fusion = noise_model(cfg.sensor), fusion_params(cfg.fusion)
@@ -184,6 +186,7 @@ def run_pipeline(
     poses = PoseSource(cfg.pose)
     c = cfg.cloud
     emap: ElevationMap | None = None
+    workspace = Workspace()  # the stages' per-frame arrays, allocated once for the run
     rows: list[list[int]] = []
     read_ns: list[int] = []
     skipped: Counter[str] = Counter()
@@ -216,11 +219,13 @@ def run_pipeline(
             t0 = clock()
             class_image = segmenter(frame)
             t1 = clock()
-            cloud = semantic_cloud(frame, class_image, stride=c.stride, min_depth=c.min_depth, max_depth=c.max_depth)
+            cloud = semantic_cloud(
+                frame, class_image, stride=c.stride, min_depth=c.min_depth, max_depth=c.max_depth, workspace=workspace
+            )
             t2 = clock()
-            meas = compute_heights(cloud, pose, rot_cov, noise, frame.depth_to_color)
+            meas = compute_heights(cloud, pose, rot_cov, noise, frame.depth_to_color, workspace=workspace)
             t3 = clock()
-            fuse(emap, meas, fusion)
+            fuse(emap, meas, fusion, workspace=workspace)
             t4 = clock()
             rows.append([t1 - t0, t2 - t1, t3 - t2, t4 - t3])
             read_ns.append(t_read)

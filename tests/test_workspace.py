@@ -1,0 +1,56 @@
+"""The reusable stage workspace: buffers are reused, grown when needed, and a run through one workspace maps
+analytic scenes exactly while its memory stays that of one frame and one map."""
+
+from __future__ import annotations
+
+import numpy as np
+from map_scenes import StepScene
+
+from semcli.classes import SemanticClass
+from semcli.pipeline.cloud import semantic_cloud
+from semcli.pipeline.fusion import FusionParams, fuse
+from semcli.pipeline.grid import ElevationMap, GridGeometry
+from semcli.pipeline.height import SensorNoiseModel, compute_heights
+from semcli.pipeline.workspace import Workspace
+
+
+def test_array_reuses_grows_and_fills_only_new_buffers() -> None:
+    ws = Workspace()
+    a = ws.array("a", (2, 5), np.int32, fill=-1)
+    assert a.shape == (2, 5) and np.all(a == -1)
+    a[0, 0] = 7
+    b = ws.array("a", (3,), np.int32, fill=-1)  # smaller: the same memory, content kept
+    assert np.shares_memory(a, b) and b[0] == 7
+    c = ws.array("a", (20,), np.int32, fill=-1)  # larger: a new, filled buffer
+    assert not np.shares_memory(a, c) and np.all(c == -1)
+    d = ws.array("a", (20,), np.float32)  # another dtype: a new buffer
+    assert d.dtype == np.float32 and ws.nbytes == d.nbytes
+
+
+def test_frames_through_one_workspace_map_the_step_exactly_with_constant_memory() -> None:
+    scenes = [
+        StepScene(camera_height=1.0, pitch=0.6, step_x=2.0, step_height=0.15),
+        StepScene(camera_height=1.3, pitch=0.8, step_x=2.0, step_height=0.15),  # another view: other point counts
+    ]
+    frames = [s.frame() for s in scenes]
+    emap = ElevationMap(GridGeometry(rows=100, cols=120, resolution=0.05, origin_xy=(0.0, -2.5)))
+    ws = Workspace()
+    sizes = []
+    for k in range(6):
+        frame = frames[k % 2]
+        cloud = semantic_cloud(frame, frame.ground_truth.class_image, max_depth=8.0, workspace=ws)
+        meas = compute_heights(cloud, frame.pose, np.zeros((3, 3)), SensorNoiseModel(), frame.depth_to_color, ws)
+        fuse(emap, meas, FusionParams(), workspace=ws)
+        sizes.append(ws.nbytes)
+        slot = ws.array("fusion.slot", (emap.geometry.rows * emap.geometry.cols,), np.int32)
+        assert np.all(slot == -1)  # the kernels leave the cell slots as they found them
+    assert sizes[2:] == [sizes[1]] * 4  # grown to the larger frame once, then reused
+    x, _ = emap.geometry.cell_centres()
+    seen = ~np.isnan(emap.height)
+    floor = seen & (x[None, :] < 2.0 - 0.05)
+    top = seen & (x[None, :] > 2.0 + 0.05)
+    assert floor.sum() > 300 and top.sum() > 300
+    np.testing.assert_allclose(emap.height[floor], 0.0, atol=2e-5)
+    np.testing.assert_allclose(emap.height[top], 0.15, atol=2e-5)
+    classes = emap.classes(0.8)
+    assert np.all(classes[floor] == SemanticClass.GROUND) and np.all(classes[top] == SemanticClass.STAIRS)
