@@ -4,13 +4,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import torch
 import typer
 
 from semcli.errors import InputError
-from semcli.segmentation.data import CocoSegmentation
-from semcli.segmentation.evaluation import evaluate, metrics_table, speed_summary, wide_console, write_report
-from semcli.segmentation.predictor import Predictor
 
 MODEL = typer.Option(..., "--model", help="Checkpoint (best.pt / last.pt / segmenter.pt).")
 DATA = typer.Option(..., "--data", help="COCO-format data set folder.")
@@ -34,6 +30,12 @@ def command(
 ) -> None:
     """Evaluate a segmentation checkpoint: mAP@[.5:.95], AP50, AP75 and per-class AP / AP50 for masks and boxes,
     ms per image (median, p90; model and post-processing apart); writes metrics.json, COCO results, PR curves."""
+    import torch  # loaded here, not at import, so the CLI starts fast
+
+    from semcli.segmentation.data import CocoSegmentation
+    from semcli.segmentation.evaluation import evaluate, metrics_table, speed_summary, wide_console, write_report
+    from semcli.segmentation.predictor import Predictor
+
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise InputError(f"--device {device}: CUDA is not available on this machine")
     if threads:

@@ -10,8 +10,6 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from semcli.pipeline.source import TopicOverrides, open_source
-
 
 def _stream_row(name: str, s: dict[str, Any] | None) -> list[str]:
     if s is None:
@@ -79,6 +77,8 @@ def command(
     ] = None,
 ) -> None:
     """Show what a recording holds: topics, counts, duration, resolutions, intrinsics, poses, IMU, ground truth."""
+    from semcli.pipeline.source import TopicOverrides, open_source  # heavy (rosbags, scipy): only when run
+
     with open_source(session, TopicOverrides(color=color_topic, depth=depth_topic)) as src:
         summary = src.summary()
     if as_json:

@@ -6,13 +6,8 @@ from pathlib import Path
 
 import typer
 from pydantic import ValidationError
-from rich.console import Console
 
 from semcli.errors import InputError
-from semcli.segmentation.checkpoint import export_weights
-from semcli.segmentation.complexity import count_macs, count_parameters
-from semcli.segmentation.evaluation import wide_console
-from semcli.segmentation.trainer import TrainConfig, Trainer
 
 DATA = typer.Option(..., "--data", help="COCO-format data set: annotations/instances_{split}[2017].json + images.")
 OUT = typer.Option(Path("runs/train"), "--out", help="Run folder (checkpoints, results.csv, curves, config).")
@@ -57,8 +52,15 @@ def _split(text: str | None) -> list[str]:
     return [s.strip() for s in (text or "").split(",") if s.strip()]
 
 
-def _run(console: Console, values: dict, *, resume: bool, dry_run: bool, export: Path | None) -> None:
+def _run(values: dict, *, resume: bool, dry_run: bool, export: Path | None) -> None:
     """Validate the options into a TrainConfig and train (or only report the model's size)."""
+    # torch loads here, not at import, so `semcli --help` and the other commands start fast.
+    from semcli.segmentation.checkpoint import export_weights
+    from semcli.segmentation.complexity import count_macs, count_parameters
+    from semcli.segmentation.evaluation import wide_console
+    from semcli.segmentation.trainer import TrainConfig, Trainer
+
+    console = wide_console()
     values = {k: v for k, v in values.items() if v is not None}
     try:
         config = TrainConfig.model_validate(values)
@@ -116,7 +118,7 @@ def train_command(
     for key in ("resume", "dry_run", "export", "model_config"):
         values.pop(key)
     values.update(model_name=model_config, classes=_split(classes) or None, lr_steps=[int(s) for s in _split(lr_steps)])
-    _run(wide_console(), values, resume=resume, dry_run=dry_run, export=export)
+    _run(values, resume=resume, dry_run=dry_run, export=export)
 
 
 def finetune_command(
@@ -150,4 +152,4 @@ def finetune_command(
     for key in ("resume", "dry_run", "export"):
         values.pop(key)
     values.update(classes=_split(classes) or None, lr_steps=[int(s) for s in _split(lr_steps)])
-    _run(wide_console(), values, resume=resume, dry_run=dry_run, export=export)
+    _run(values, resume=resume, dry_run=dry_run, export=export)
