@@ -33,6 +33,14 @@ class Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
+class Defaulted(Strict):
+    """A section whose null values keep the default of the parameter class it configures."""
+
+    def set_values(self) -> dict[str, Any]:
+        """The parameters this section sets (the non-null ones)."""
+        return {k: v for k, v in self.model_dump().items() if v is not None}
+
+
 class MapConfig(Strict):
     """Extent (m) and resolution (m per cell) of the map, and where its centre lies in the map frame."""
 
@@ -85,7 +93,7 @@ class PoseConfig(Strict):
     """Standard deviation of each pose rotation angle (drives the rotation part of the height variance)."""
 
 
-class SensorConfig(Strict):
+class SensorConfig(Defaulted):
     """Sensor noise model σ_axial = a + b(z−c)² + d·z^e, σ_lateral = lateral·z; null keeps the D455 default."""
 
     a: NonNegative | None = None
@@ -96,7 +104,7 @@ class SensorConfig(Strict):
     lateral: NonNegative | None = None
 
 
-class FusionConfig(Strict):
+class FusionConfig(Defaulted):
     """Kalman height fusion and semantic evidence parameters (semcli.pipeline.fusion); null keeps its default."""
 
     initial_variance: Positive | None = None
@@ -109,10 +117,12 @@ class FusionConfig(Strict):
     class_decay: Annotated[float, Field(gt=0, le=1)] | None = None
 
     @model_validator(mode="after")
-    def _variance_order(self) -> FusionConfig:
-        lo, hi = self.min_variance, self.max_variance
-        if lo is not None and hi is not None and hi < lo:
-            raise ValueError("max_variance must not be less than min_variance")
+    def _valid_with_the_defaults(self) -> FusionConfig:
+        """The values set here with FusionParams' defaults for the rest must be valid parameters (a min_variance
+        above the default max_variance is an error here, naming the file, not later in the run)."""
+        from semcli.pipeline.fusion import FusionParams  # lazy: the kernels load numba
+
+        FusionParams(**self.set_values())
         return self
 
 
@@ -156,11 +166,13 @@ class BuildMapConfig(Strict):
 def read_yaml(path: Path) -> dict[str, Any]:
     """A YAML file's top-level mapping; a missing or malformed file is a one-line InputError naming it."""
     if not path.is_file():
-        raise InputError(f"{path}: config file not found")
+        raise InputError(f"{path}: {'is a folder, not a config file' if path.is_dir() else 'config file not found'}")
     try:
-        data = yaml.safe_load(path.read_text())
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
     except yaml.YAMLError as exc:
         raise InputError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from exc
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{path}: not a UTF-8 text file (byte {exc.start})") from exc
     if data is None:
         return {}
     if not isinstance(data, dict):

@@ -7,7 +7,3 @@ class SemcliError(Exception):
 
 class InputError(SemcliError):
     """Bad input file, topic or value; the message names the file/topic/key."""
-
-
-class NotBuiltError(SemcliError):
-    """A command whose implementation has not landed yet."""

@@ -13,6 +13,7 @@ import numpy as np
 
 from semcli.classes import NUM_CLASSES, SemanticClass
 from semcli.pipeline.frame import CameraIntrinsics, Frame, FrameGroundTruth, RigidTransform
+from semcli.pipeline.grid import ElevationMap
 
 D455_848 = CameraIntrinsics(width=848, height=480, fx=447.0, fy=447.0, cx=423.5, cy=239.5)
 
@@ -71,6 +72,21 @@ class StepScene:
             pose=self.pose(),
             ground_truth=FrameGroundTruth(labels, np.zeros(labels.shape, np.uint16)),
         )
+
+
+def assert_exact_step_map(emap: ElevationMap, scene: StepScene) -> None:
+    """Every observed whole cell before the riser's column holds the floor (0 m, GROUND), every one past it the
+    step's top (STAIRS), to float32 precision; both regions are well covered."""
+    x, _ = emap.geometry.cell_centres()
+    half = emap.geometry.resolution / 2
+    seen = ~np.isnan(emap.height)
+    floor = seen & (x[None, :] < scene.step_x - half)
+    top = seen & (x[None, :] > scene.step_x + half)
+    assert floor.sum() > 300 and top.sum() > 300
+    np.testing.assert_allclose(emap.height[floor], 0.0, atol=2e-5)
+    np.testing.assert_allclose(emap.height[top], scene.step_height, atol=2e-5)
+    classes = emap.classes(0.8)
+    assert np.all(classes[floor] == SemanticClass.GROUND) and np.all(classes[top] == SemanticClass.STAIRS)
 
 
 # --- the same work in straightforward vectorised NumPy -------------------------------------------------------

@@ -5,20 +5,22 @@ from __future__ import annotations
 import json
 import math
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 import rasterio
 import yaml
+from map_scenes import StepScene, pitched_rotation
 
 from semcli.classes import SemanticClass
 from semcli.cli import main
 from semcli.config import REPO_ROOT, load_build_map_config
 from semcli.errors import InputError
 from semcli.pipeline.export import OUTPUT_FILES
-from semcli.pipeline.frame import CameraIntrinsics, Frame, FrameGroundTruth, ImuSample, RigidTransform
-from semcli.pipeline.run import SKIP_NO_COLOR, SKIP_NO_IMU, SKIP_NO_POSE, map_geometry, run_pipeline
+from semcli.pipeline.frame import CameraIntrinsics, Frame, ImuSample, RigidTransform
+from semcli.pipeline.run import SKIP_NO_COLOR, SKIP_NO_IMU, SKIP_NO_LABELS, SKIP_NO_POSE, map_geometry, run_pipeline
 from semcli.pipeline.segment import RecordedSegmenter
 from semcli.pipeline.timing import STAGES
 
@@ -26,50 +28,18 @@ H, PITCH, STEP_X, RISER = 1.0, math.radians(40.0), 2.0, 0.15
 K = CameraIntrinsics(width=320, height=240, fx=200.0, fy=200.0, cx=159.5, cy=119.5)
 
 
+SCENE = StepScene(camera_height=H, pitch=PITCH, step_x=STEP_X, step_height=RISER)
+
+
 def _rotation() -> np.ndarray:
-    """R_map_color of a camera looking along +x, pitched down: columns are the optical axes in the map frame."""
-    x_opt = np.array([0.0, -1.0, 0.0])
-    z_opt = np.array([math.cos(PITCH), 0.0, -math.sin(PITCH)])
-    return np.column_stack([x_opt, np.cross(z_opt, x_opt), z_opt])
-
-
-def _render(pose: RigidTransform) -> tuple[np.ndarray, np.ndarray]:
-    """Exact depth and labels of a floor (z = 0) with one 15 cm step up at x = 2 m, by ray casting."""
-    u, v = np.meshgrid(np.arange(K.width), np.arange(K.height))
-    rays = np.stack([(u - K.cx) / K.fx, (v - K.cy) / K.fy, np.ones(u.shape)], axis=-1) @ pose.rotation.T
-    c = pose.translation
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t_floor = -c[2] / rays[..., 2]
-        t_riser = (STEP_X - c[0]) / rays[..., 0]
-        t_tread = (RISER - c[2]) / rays[..., 2]
-    on_floor = (t_floor > 0) & (c[0] + t_floor * rays[..., 0] < STEP_X)
-    z_riser = c[2] + t_riser * rays[..., 2]
-    on_riser = ~on_floor & (t_riser > 0) & (z_riser >= 0) & (z_riser < RISER)
-    on_tread = ~on_floor & ~on_riser & (t_tread > 0)
-    depth = np.select([on_floor, on_riser, on_tread], [t_floor, t_riser, t_tread], 0.0).astype(np.float32)
-    labels = np.where(on_floor, SemanticClass.GROUND, SemanticClass.STAIRS).astype(np.uint8)
-    return depth, labels
+    """R_map_color of the scene's camera: looking along +x, pitched down by PITCH."""
+    return pitched_rotation(PITCH)
 
 
 def _frames(poses: list[RigidTransform | None]) -> list[Frame]:
-    frames = []
-    for i, pose in enumerate(poses):
-        depth, labels = _render(pose or RigidTransform(_rotation(), np.array([0.0, 0.0, H])))
-        frames.append(
-            Frame(
-                index=i,
-                stamp_ns=i * 66_000_000,
-                depth=depth,
-                depth_intrinsics=K,
-                color=None,
-                color_intrinsics=K,
-                depth_to_color=RigidTransform.identity(),
-                aligned=True,
-                pose=pose,
-                ground_truth=FrameGroundTruth(labels, np.zeros(labels.shape, np.uint16)),
-            )
-        )
-    return frames
+    """The step scene's exact frame (ray cast from (0, 0, H)) once per pose, carrying that pose (or none)."""
+    frame = SCENE.frame(K)
+    return [replace(frame, index=i, stamp_ns=i * 66_000_000, pose=pose) for i, pose in enumerate(poses)]
 
 
 def _config(**pose: object):
@@ -135,6 +105,21 @@ def test_frame_step_and_limit_and_no_pose_error() -> None:
         run_pipeline(_frames([None, None]), _config(source="tf"), RecordedSegmenter(), session="s.mcap")
 
 
+def test_frames_without_recorded_labels_are_skipped_and_counted() -> None:
+    """A cut-off recording can lose the labels of its last frame: that frame is skipped, not the run."""
+    frames = _frames([None, None, None])
+    frames[2] = replace(frames[2], ground_truth=None)
+    result = run_pipeline(frames, _config(source="static"), RecordedSegmenter())
+    assert result.frames_mapped == 2 and result.skipped == {SKIP_NO_LABELS: 1}
+    _check_step_map(result)
+    unlabelled = [replace(f, ground_truth=None) for f in frames]
+    with pytest.raises(
+        InputError,
+        match=r"s\.mcap: none of its 3 frames could be mapped \(no recorded labels\) \(use --segmenter model",
+    ):
+        run_pipeline(unlabelled, _config(source="static"), RecordedSegmenter(), session="s.mcap")
+
+
 def test_auto_map_centre_lies_ahead_of_the_first_camera() -> None:
     cfg = load_build_map_config(overrides={"map": {"size": [6.0, 4.0], "resolution": 0.05, "center": "auto"}})
     g = map_geometry(cfg.map, RigidTransform(_rotation(), np.array([1.0, 2.0, H])))
@@ -189,6 +174,7 @@ def test_bad_input_is_one_line_exit_1(
     _one_line_error(run(str(session), "--set", "map.sise=3"), "map.sise: unknown key")
     _one_line_error(run(str(session), "--pose", "gps"), "pose.source")
     _one_line_error(run(str(session)), "s.mcap")
+    _one_line_error(run(str(session), "--out", str(bad / "map")), "bad.yaml: is a file, not a folder")  # before reading
 
 
 @pytest.fixture(scope="module")

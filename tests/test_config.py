@@ -44,6 +44,8 @@ def test_user_file_changes_only_what_it_names(tmp_path: Path) -> None:
         ("cloud:\n  stride: 0\n", "cloud.stride:"),
         ("map:\n  size: [12, -1]\n", "map.size.1:"),
         ("cloud:\n  min_depth: 3\n  max_depth: 2\n", "cloud: max_depth must be greater than min_depth"),
+        ("fusion:\n  min_variance: 0.02\n", "fusion: need 0 < min_variance <= max_variance (got 0.02, 0.01)"),
+        ("fusion:\n  min_variance: 2e-3\n  max_variance: 1e-3\n", "fusion: need 0 < min_variance <= max_variance"),
     ],
 )
 def test_bad_key_or_value_names_file_and_key(tmp_path: Path, text: str, key: str) -> None:
@@ -63,6 +65,12 @@ def test_malformed_and_missing_files(tmp_path: Path) -> None:
         load_build_map_config(tmp_path / "nope.yaml")
     with pytest.raises(InputError, match="top level"):
         load_build_map_config(_write(tmp_path, "- a\n- b\n"))
+    binary = tmp_path / "binary.yaml"
+    binary.write_bytes(b"map:\n  size: \xff\xfe\n")
+    with pytest.raises(InputError, match=r"binary\.yaml: not a UTF-8 text file \(byte 13\)"):
+        load_build_map_config(binary)
+    with pytest.raises(InputError, match=r": is a folder, not a config file"):
+        load_build_map_config(tmp_path)
 
 
 def test_set_overrides() -> None:

@@ -10,14 +10,10 @@ import pytest
 import rasterio
 from PIL import Image
 
+from semcli.atomic import atomic_path, output_folder
 from semcli.classes import UNOBSERVED, SemanticClass
-from semcli.pipeline.export import (
-    OUTPUT_FILES,
-    atomic_path,
-    export_outputs,
-    write_classes_tif,
-    write_map_tif,
-)
+from semcli.errors import InputError
+from semcli.pipeline.export import OUTPUT_FILES, export_outputs, write_classes_tif, write_map_tif
 from semcli.pipeline.fusion import FusionParams
 from semcli.pipeline.grid import ElevationMap, GridGeometry
 from semcli.pipeline.height import SensorNoiseModel
@@ -108,11 +104,27 @@ def test_atomic_path_keeps_old_file_on_failure(tmp_path: Path) -> None:
     assert sorted(p.name for p in tmp_path.iterdir()) == ["report.json"]
 
 
+def test_a_file_in_the_way_of_an_output_folder_is_an_input_error(tmp_path: Path) -> None:
+    blocker = tmp_path / "taken"
+    blocker.write_text("x")
+    for folder in (blocker, blocker / "sub" / "deeper"):
+        for create in (True, False):
+            want = rf"^{blocker}: is a file, not a folder \(in the way of the output folder {folder}\)$"
+            with pytest.raises(InputError, match=want):
+                output_folder(folder, create=create)
+    with pytest.raises(InputError, match="taken: is a file"), atomic_path(blocker / "report.json"):
+        pass
+    assert output_folder(tmp_path / "a" / "b", create=False) == tmp_path / "a" / "b"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["taken"]  # checking creates nothing
+    assert output_folder(tmp_path / "a" / "b").is_dir()
+
+
 def test_export_outputs_writes_every_file(tmp_path: Path) -> None:
     emap = _hand_map()
     classes = np.full((4, 6), SemanticClass.GROUND, np.uint8)
     classes[:, 4:] = SemanticClass.STAIRS
     classes[0, 0] = UNOBSERVED
+    classes[1, 1], classes[2, 2], classes[3, 3] = SemanticClass.OBSTACLE, SemanticClass.PERSON, SemanticClass.DOOR
     result = RunResult(
         emap=emap,
         fusion=FusionParams(),
@@ -146,7 +158,9 @@ def test_export_outputs_writes_every_file(tmp_path: Path) -> None:
     npz = np.load(out / "map.npz")
     np.testing.assert_array_equal(npz["height"], emap.height)
     np.testing.assert_array_equal(npz["classes"], classes)
-    np.testing.assert_array_equal(npz["traversable"], classes != UNOBSERVED)
+    traversable = np.ones((4, 6), bool)  # ground and stairs only
+    traversable[0, 0] = traversable[1, 1] = traversable[2, 2] = traversable[3, 3] = False
+    np.testing.assert_array_equal(npz["traversable"], traversable)
     assert npz["resolution"] == 0.5 and tuple(npz["origin_xy"]) == (-1.0, 2.0)
     assert json.loads(str(npz["metadata_json"]))["config"]["map"]["resolution"] == 0.5
     report = json.loads((out / "report.json").read_text())

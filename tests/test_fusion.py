@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from map_scenes import StepScene, numpy_fuse
+from map_scenes import StepScene, assert_exact_step_map, numpy_fuse
 
 from semcli.classes import UNOBSERVED, SemanticClass
 from semcli.pipeline.cloud import semantic_cloud
@@ -143,15 +143,7 @@ def _scene_map(scene: StepScene, shuffle: bool = False) -> ElevationMap:
 def test_one_step_scene_gives_the_exact_map_in_any_point_order() -> None:
     scene = StepScene(camera_height=1.0, pitch=0.6, step_x=2.0, step_height=0.15)
     emap = _scene_map(scene)
-    x, _ = emap.geometry.cell_centres()
-    seen = ~np.isnan(emap.height)
-    floor = seen & (x[None, :] < 2.0 - 0.05)  # whole cells before the riser's column
-    top = seen & (x[None, :] > 2.0 + 0.05)
-    assert floor.sum() > 300 and top.sum() > 300
-    np.testing.assert_allclose(emap.height[floor], 0.0, atol=2e-5)
-    np.testing.assert_allclose(emap.height[top], 0.15, atol=2e-5)
-    classes = emap.classes(0.8)
-    assert np.all(classes[floor] == SemanticClass.GROUND) and np.all(classes[top] == SemanticClass.STAIRS)
+    assert_exact_step_map(emap, scene)
 
     shuffled = _scene_map(scene, shuffle=True)
     np.testing.assert_allclose(shuffled.height, emap.height, rtol=1e-6, equal_nan=True)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from semcli.classes import UNOBSERVED, SemanticClass
-from semcli.pipeline.grid import ElevationMap, GridGeometry
+from semcli.pipeline.grid import ElevationMap, GridGeometry, traversable
 
 
 def _map() -> ElevationMap:
@@ -25,7 +25,7 @@ def test_dominance_rule_is_strictly_more_than_80_percent() -> None:
     assert classes.tolist() == [
         [SemanticClass.GROUND, SemanticClass.OBSTACLE, SemanticClass.OBSTACLE, SemanticClass.DOOR, UNOBSERVED]
     ]
-    assert emap.traversable(0.8).tolist() == [[True, False, False, False, False]]
+    assert traversable(classes).tolist() == [[True, False, False, False, False]]
 
 
 def test_cell_indexing() -> None:

@@ -17,7 +17,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from semcli.camera.emulated import EmulatedD455, MotionReading, VideoPair
 from semcli.camera.imu import ImuCombiner
-from semcli.errors import SemcliError
+from semcli.errors import InputError, SemcliError
 from semcli.pipeline.source import open_source
 from semcli.session.recorder import record
 from semcli.session.writer import SessionWriter
@@ -243,7 +243,6 @@ def test_duration_stops_a_live_stream_and_finishes_the_file(tmp_path):
 
 def test_bad_preset_names_the_file(tmp_path):
     from semcli.camera.realsense import load_preset
-    from semcli.errors import InputError
 
     bad = tmp_path / "preset.json"
     bad.write_text("{not json")
@@ -251,3 +250,9 @@ def test_bad_preset_names_the_file(tmp_path):
         load_preset(None, bad)
     with pytest.raises(InputError, match=r"missing\.json: cannot read preset"):
         load_preset(None, tmp_path / "missing.json")
+
+
+def test_session_path_that_is_a_folder_is_an_input_error(tmp_path):
+    with pytest.raises(InputError, match=rf"^{tmp_path}: is a folder, expected the path of a session file$"):
+        SessionWriter(tmp_path, atomic=True)
+    assert list(tmp_path.iterdir()) == []  # no partial file left beside it

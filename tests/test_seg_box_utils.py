@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from semcli.segmentation.box_utils import box_iou, box_region, decode, encode, fast_nms, match, nms
+from semcli.segmentation.box_utils import box_iou, box_region, decode, encode, fast_nms_mask, match, nms
 
 
 def _iou_py(a: list[float], b: list[float]) -> float:
@@ -49,12 +49,13 @@ def test_nms_matches_brute_force_reference() -> None:
     for seed in range(5):
         boxes = _random_boxes(60, seed)
         scores = torch.tensor(np.random.default_rng(seed + 10).permutation(60), dtype=torch.float64)
-        for thr in (0.3, 0.5, 0.7):
+        for thr in (0.1, 0.3, 0.5, 0.7):
             order = sorted(range(60), key=lambda i: -float(scores[i]))
             kept: list[int] = []
             for i in order:
                 if all(_iou_py(boxes[i].tolist(), boxes[j].tolist()) <= thr for j in kept):
                     kept.append(i)
+            assert thr >= 0.5 or len(kept) < 45  # 0.1 and 0.3 suppress many boxes (0.5 a few, 0.7 barely any)
             assert nms(boxes, scores, thr).tolist() == kept
 
 
@@ -63,10 +64,12 @@ def test_fast_nms_matches_its_definition() -> None:
     boxes = _random_boxes(40, 7)
     scores = torch.tensor(np.random.default_rng(8).permutation(40), dtype=torch.float64)
     order = sorted(range(40), key=lambda i: -float(scores[i]))
-    expected = [
-        i for r, i in enumerate(order) if all(_iou_py(boxes[i].tolist(), boxes[j].tolist()) <= 0.5 for j in order[:r])
-    ]
-    assert fast_nms(boxes, scores, 0.5).tolist() == expected
+    for thr in (0.1, 0.2, 0.5):  # these 40 boxes overlap little: 0.5 suppresses none, 0.1 more than half
+        expected = [
+            all(_iou_py(boxes[i].tolist(), boxes[j].tolist()) <= thr for j in order[:r]) for r, i in enumerate(order)
+        ]
+        assert thr >= 0.5 or sum(expected) < 30
+        assert fast_nms_mask(boxes[order], thr).tolist() == expected
 
 
 def test_fast_nms_suppresses_through_suppressed_box_unlike_nms() -> None:
@@ -74,7 +77,7 @@ def test_fast_nms_suppresses_through_suppressed_box_unlike_nms() -> None:
     boxes = torch.tensor([[0.0, 0.0, 10.0, 10.0], [3.0, 0.0, 13.0, 10.0], [6.0, 0.0, 16.0, 10.0]])
     scores = torch.tensor([0.9, 0.8, 0.7])
     assert nms(boxes, scores, 0.5).tolist() == [0, 2]
-    assert fast_nms(boxes, scores, 0.5).tolist() == [0]
+    assert fast_nms_mask(boxes, 0.5).tolist() == [True, False, False]  # boxes already in score order
 
 
 def test_match_thresholds_and_forced_best_prior() -> None:
@@ -113,4 +116,4 @@ def test_nms_degenerate_sizes(n: int) -> None:
     boxes = _random_boxes(n, 3)
     scores = torch.ones(n, dtype=torch.float64)
     assert nms(boxes, scores, 0.5).tolist() == list(range(n))
-    assert fast_nms(boxes, scores, 0.5).tolist() == list(range(n))
+    assert fast_nms_mask(boxes, 0.5).tolist() == [True] * n

@@ -103,3 +103,7 @@ def test_lite_is_much_cheaper_than_the_full_models() -> None:
     lite_model = build_model(lite, 4)
     assert count_parameters(lite_model) < 3_000_000
     assert count_macs(lite_model, lite.input_size) < 1.5e9
+    # YOLACT-ResNet50 has ~30 M parameters (Bolya et al. 2019: 31 M); the lite model must stay a tenth of it
+    for full in ("yolact_r50", "yolact_res2net50"):
+        n_full = count_parameters(build_model(load_model_config(full), 4))
+        assert 28e6 < n_full < 33e6 and count_parameters(lite_model) < n_full / 10, full

@@ -62,9 +62,12 @@ def checkpoint(tmp_path: Path) -> tuple[Path, torch.nn.Module]:
     torch.manual_seed(0)
     cfg = load_model_config("yolact_res2net_lite").model_copy(update={"input_size": 96})
     model = build_model(cfg, len(CLASSES))
-    # bias the class logits so that some detections pass the score threshold in an untrained model
+    # bias the class logits so that some detections pass the score threshold in an untrained model, and the mask
+    # coefficients to +tanh(3) so that their masks (sigmoid of the non-negative prototypes' sum) are not empty
     with torch.no_grad():
         model.head.conf.bias.view(3, 5)[:, 3] += 6.0
+        model.head.coef.weight.zero_()
+        model.head.coef.bias.fill_(3.0)
     path = tmp_path / "lite.pt"
     torch.save({"model": model.state_dict(), "model_config": cfg.model_dump(), "classes": CLASSES, "epoch": 3}, path)
     return path, model.eval()
@@ -88,6 +91,7 @@ def test_checkpoint_round_trip(checkpoint: tuple[Path, torch.nn.Module]) -> None
     assert (dets.scores > 0.3).all()
     image = predictor.class_image(rgb)
     assert image.shape == (60, 80) and image.dtype == np.uint8
+    assert dets.masks.any() and np.count_nonzero(image == 3) > 0.25 * image.size  # the person masks are drawn
     assert set(np.unique(image)) <= {0, 3}  # only "person" (index 2) was boosted
 
 

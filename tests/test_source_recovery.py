@@ -21,8 +21,8 @@ from semcli.session import topics
 
 
 @pytest.fixture(scope="module")
-def full(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Written, list[tuple[int, int]]]:
-    """A 6-frame session in ~10 kB chunks, and (chunk end offset, depth messages in it) per chunk."""
+def full(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Written, list[tuple[int, int, int, int]]]:
+    """A 6-frame session in ~10 kB zstd chunks and, per chunk: end offset, depth messages, compressed size, start."""
     path = tmp_path_factory.mktemp("rec") / "full.mcap"
     w = write_session(path, n=6, chunk_size=10_000)
     data = path.read_bytes()
@@ -31,6 +31,7 @@ def full(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Written, list[
     depth_channels = {c.id for c in summary.channels.values() if c.topic == topics.ALIGNED_DEPTH}
     chunks = []
     for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+        assert ci.compression == "zstd"
         end = ci.chunk_start_offset + ci.chunk_length
         records = StreamReader(BytesIO(data[ci.chunk_start_offset : end]), skip_magic=True).records
         n_depth = 0
@@ -39,7 +40,7 @@ def full(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Written, list[
                 n_depth += isinstance(rec, Message) and rec.channel_id in depth_channels
         except EndOfFile:
             pass
-        chunks.append((end, n_depth))
+        chunks.append((end, n_depth, ci.compressed_size, ci.chunk_start_offset))
     assert len(chunks) >= 4
     return path, w, chunks
 
@@ -54,7 +55,7 @@ def truncated(full_path: Path, at: int, tmp_path: Path) -> Path:
 def test_truncated_session_reads_complete_chunks(full, tmp_path: Path, where: float) -> None:
     path, w, chunks = full
     at = int(path.stat().st_size * where)
-    complete = [(end, n) for end, n in chunks if end <= at]
+    complete = [(end, n) for end, n, _, _ in chunks if end <= at]
     expected_frames = sum(n for _, n in complete)
     assert expected_frames > 0
     with open_source(truncated(path, at, tmp_path)) as src:
@@ -82,3 +83,18 @@ def test_complete_file_reports_no_recovery(full) -> None:
     path, w, _ = full
     with open_source(path) as src:
         assert src.recovered is None and len(src) == len(w.stamps)
+
+
+def test_corrupt_compressed_chunk_ends_the_readable_data(full, tmp_path: Path) -> None:
+    """Zstd garbage in chunk 2 (its frame magic overwritten) is a damaged record: the chunks before it are read."""
+    path, w, chunks = full
+    end, _, compressed, start = chunks[2]
+    data = bytearray(path.read_bytes())
+    data[end - compressed : end - compressed + 4] = b"\0\0\0\0"  # the chunk's data is the record's tail
+    bad = tmp_path / "bad_chunk.mcap"
+    bad.write_bytes(bytes(data))
+    with open_source(bad) as src:
+        frames = list(src.frames())
+        assert len(frames) == chunks[0][1] + chunks[1][1] > 0
+        assert [f.stamp_ns for f in frames] == w.stamps[: len(frames)]
+        assert src.recovery is not None and f"corrupt record (opcode 0x6) at byte {start}" in src.recovery.reason

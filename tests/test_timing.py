@@ -3,7 +3,11 @@
 from __future__ import annotations
 
 import json
+import os
+import sys
+import types
 
+import numba
 import numpy as np
 import pytest
 from rich.console import Console
@@ -57,10 +61,25 @@ def test_constant_durations_and_single_frame() -> None:
     assert empty.frames == 0 and np.isnan(empty.rate_hz)
 
 
+def test_machine_names_the_gpu_of_a_loaded_torch_and_none_without() -> None:
+    """The GPU and torch threads come from torch only where it is loaded (a stand-in module here)."""
+    cuda = types.SimpleNamespace(is_available=lambda: True, get_device_name=lambda i: f"Fake GPU {i}")
+    fake = types.SimpleNamespace(cuda=cuda, get_num_threads=lambda: 7)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setitem(sys.modules, "torch", fake)
+        m = machine_info()
+        assert (m["gpu"], m["torch_threads"]) == ("Fake GPU 0", 7)
+        mp.setattr(cuda, "is_available", lambda: False)
+        assert machine_info()["gpu"] == "none"
+        mp.delitem(sys.modules, "torch")
+        m = machine_info()
+        assert (m["gpu"], m["torch_threads"]) == ("none", None)
+    assert m["logical_cpus"] == os.cpu_count() and m["numba_threads"] == numba.get_num_threads()
+
+
 def test_machine_named_and_report_serialises() -> None:
     m = machine_info()
     assert m["cpu"] and m["logical_cpus"] >= 1 and m["numba_threads"] >= 1
-    assert m["gpu"] == "none" or isinstance(m["gpu"], str)
     report = summarize(np.full((3, len(STAGES)), 1_000_000), machine=m, warmup=0)
     data = json.loads(json.dumps(report.to_dict()))
     assert set(data["stages"]) == set(STAGES)

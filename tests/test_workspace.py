@@ -4,9 +4,8 @@ analytic scenes exactly while its memory stays that of one frame and one map."""
 from __future__ import annotations
 
 import numpy as np
-from map_scenes import StepScene
+from map_scenes import StepScene, assert_exact_step_map
 
-from semcli.classes import SemanticClass
 from semcli.pipeline.cloud import semantic_cloud
 from semcli.pipeline.fusion import FusionParams, fuse
 from semcli.pipeline.grid import ElevationMap, GridGeometry
@@ -45,12 +44,4 @@ def test_frames_through_one_workspace_map_the_step_exactly_with_constant_memory(
         slot = ws.array("fusion.slot", (emap.geometry.rows * emap.geometry.cols,), np.int32)
         assert np.all(slot == -1)  # the kernels leave the cell slots as they found them
     assert sizes[2:] == [sizes[1]] * 4  # grown to the larger frame once, then reused
-    x, _ = emap.geometry.cell_centres()
-    seen = ~np.isnan(emap.height)
-    floor = seen & (x[None, :] < 2.0 - 0.05)
-    top = seen & (x[None, :] > 2.0 + 0.05)
-    assert floor.sum() > 300 and top.sum() > 300
-    np.testing.assert_allclose(emap.height[floor], 0.0, atol=2e-5)
-    np.testing.assert_allclose(emap.height[top], 0.15, atol=2e-5)
-    classes = emap.classes(0.8)
-    assert np.all(classes[floor] == SemanticClass.GROUND) and np.all(classes[top] == SemanticClass.STAIRS)
+    assert_exact_step_map(emap, scenes[0])

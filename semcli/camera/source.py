@@ -82,9 +82,11 @@ class StreamCounters:
     """Frames lost per stream: gaps in the device frame numbers plus frames the syncer could not pair."""
 
     def count(self, stream: str, n: int = 1) -> None:
+        """Note ``n`` frames received on ``stream``."""
         self.received[stream] = self.received.get(stream, 0) + n
 
     def drop(self, stream: str, n: int = 1) -> None:
+        """Note ``n`` frames lost on ``stream``."""
         self.dropped[stream] = self.dropped.get(stream, 0) + n
 
 
@@ -116,13 +118,19 @@ class CameraSource(Protocol):
         ...
 
     @property
-    def device(self) -> DeviceInfo: ...
+    def device(self) -> DeviceInfo:
+        """Name, serial, firmware and depth scale of the open device."""
+        ...
 
     @property
-    def profiles(self) -> list[StreamProfile]: ...
+    def profiles(self) -> list[StreamProfile]:
+        """The stream profiles (stream, size, rate, format) being streamed."""
+        ...
 
     @property
-    def geometry(self) -> CameraGeometry: ...
+    def geometry(self) -> CameraGeometry:
+        """Intrinsics and extrinsics of the streams, for camera infos and /tf_static."""
+        ...
 
     def framesets(self, stop: threading.Event) -> Iterator[CameraFrameset]:
         """Yield framesets until ``stop`` is set or the stream ends; raises :class:`CameraDisconnectedError`."""

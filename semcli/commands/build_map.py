@@ -13,6 +13,7 @@ from rich.console import Console
 from rich.table import Table
 
 from semcli import __version__
+from semcli.atomic import output_folder
 from semcli.classes import MAP_CLASSES, UNOBSERVED
 from semcli.config import REPO_ROOT, BuildMapConfig, load_build_map_config, merge, parse_override
 from semcli.errors import InputError
@@ -153,13 +154,13 @@ def command(
     elif not session.exists():
         raise InputError(f"{session}: session not found")
     cfg = load_build_map_config(config, _overrides(segmenter, model, pose, max_frames, set_ or []))
-    out = out if out is not None else Path("out") / session.stem
+    out = output_folder(out if out is not None else Path("out") / session.stem, create=False)
     ckpt = (cfg.segmenter.model or SAMPLE_MODEL) if cfg.segmenter.kind == "model" else None
     seg = make_segmenter(cfg.segmenter.kind, ckpt, cfg.segmenter.score_threshold, session=session)
     on_cloud = None
     if ply:
         palette = class_palette(cfg.colors.model_dump())
-        (out / "clouds").mkdir(parents=True, exist_ok=True)
+        output_folder(out / "clouds")
 
         def on_cloud(frame: Frame, cloud: SemanticCloud) -> None:
             write_ply(out / "clouds" / f"frame_{frame.index:06d}.ply", cloud, palette)

@@ -9,9 +9,6 @@ and as the tag ``MAP_FRAME``. The NPZ keeps the map's own row order.
 from __future__ import annotations
 
 import json
-import os
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -21,8 +18,9 @@ from matplotlib.figure import Figure
 from rasterio.crs import CRS
 from rasterio.transform import Affine
 
-from semcli.classes import MAP_CLASSES, TRAVERSABLE, UNOBSERVED
-from semcli.pipeline.grid import ElevationMap, GridGeometry
+from semcli.atomic import atomic_path, write_atomically
+from semcli.classes import MAP_CLASSES, UNOBSERVED
+from semcli.pipeline.grid import ElevationMap, GridGeometry, traversable
 from semcli.pipeline.plots import class_colors, height_figure, hex_rgb, profile_figure, profile_line, semantic_figure
 from semcli.pipeline.run import RunResult
 from semcli.session.topics import MAP_FRAME
@@ -35,23 +33,10 @@ MAP_BANDS: tuple[tuple[str, str], ...] = (
 )
 
 
-@contextmanager
-def atomic_path(target: Path) -> Iterator[Path]:
-    """A temporary path beside ``target`` that replaces it when the block succeeds (removed if it fails)."""
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = target.with_name(f".{target.stem}.partial{target.suffix}")
-    try:
-        yield tmp
-        os.replace(tmp, target)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
 def write_json(path: Path, data: Any) -> None:
     """Pretty JSON, written atomically (non-finite floats become null)."""
     text = json.dumps(_finite(data), indent=2, default=str)
-    with atomic_path(path) as tmp:
-        tmp.write_text(text + "\n")
+    write_atomically(path, (text + "\n").encode())
 
 
 def _finite(v: Any) -> Any:
@@ -185,7 +170,7 @@ def export_outputs(
     write_classes_tif(paths["classes.tif"], classes, g, class_colors(colors))
     layers = {
         "classes": classes,
-        "traversable": np.isin(classes, [int(c) for c in TRAVERSABLE]),
+        "traversable": traversable(classes),
         "trajectory": result.trajectory,
     }
     if ground_truth is not None:

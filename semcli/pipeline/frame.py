@@ -39,10 +39,12 @@ class RigidTransform:
 
     @staticmethod
     def identity() -> RigidTransform:
+        """The transform that changes nothing."""
         return RigidTransform(np.eye(3), np.zeros(3))
 
     @staticmethod
     def from_matrix(m: np.ndarray) -> RigidTransform:
+        """From a 4x4 (or 3x4) homogeneous matrix."""
         return RigidTransform(np.asarray(m[:3, :3], float), np.asarray(m[:3, 3], float))
 
     @property
@@ -62,6 +64,7 @@ class RigidTransform:
         return RigidTransform(self.rotation @ other.rotation, self.rotation @ other.translation + self.translation)
 
     def inverse(self) -> RigidTransform:
+        """T_b_a of T_a_b (R^T, -R^T t)."""
         rt = self.rotation.T
         return RigidTransform(rt, -rt @ self.translation)
 

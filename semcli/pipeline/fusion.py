@@ -61,7 +61,9 @@ class FusionParams:
         if self.outlier_policy not in _POLICIES:
             raise ValueError(f"outlier_policy must be one of {sorted(_POLICIES)}, got {self.outlier_policy!r}")
         if not 0.0 < self.min_variance <= self.max_variance:
-            raise ValueError("need 0 < min_variance <= max_variance")
+            raise ValueError(
+                f"need 0 < min_variance <= max_variance (got {self.min_variance:g}, {self.max_variance:g})"
+            )
         if not 0.0 < self.class_decay <= 1.0:
             raise ValueError("class_decay must be in (0, 1]")
 

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from semcli.classes import NUM_CLASSES, TRAVERSABLE, UNOBSERVED
+from semcli.classes import NUM_CLASSES, TRAVERSABLE, UNOBSERVED, SemanticClass
 
 
 @dataclass(frozen=True)
@@ -59,8 +59,6 @@ class ElevationMap:
     def classes(self, dominance: float) -> np.ndarray:
         """(rows, cols) uint8 class layer: the dominant class where its share of the evidence exceeds
         ``dominance`` (0.8 in the paper), OBSTACLE where no class dominates, UNOBSERVED where nothing was seen."""
-        from semcli.classes import SemanticClass
-
         total = self.class_evidence.sum(axis=2)
         best = self.class_evidence.argmax(axis=2).astype(np.uint8)
         share = np.divide(self.class_evidence.max(axis=2), total, out=np.zeros_like(total), where=total > 0)
@@ -69,6 +67,7 @@ class ElevationMap:
         out[total <= 0] = UNOBSERVED
         return out
 
-    def traversable(self, dominance: float) -> np.ndarray:
-        """(rows, cols) bool: cells whose class is ground or stairs."""
-        return np.isin(self.classes(dominance), [int(c) for c in TRAVERSABLE])
+
+def traversable(classes: np.ndarray) -> np.ndarray:
+    """Boolean mask of the cells of a class layer that can be walked on (ground or stairs)."""
+    return np.isin(classes, [int(c) for c in TRAVERSABLE])

@@ -12,7 +12,7 @@ import time
 from collections import Counter
 from collections.abc import Callable, Iterable
 from contextlib import nullcontext
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 from rich.console import Console
@@ -35,26 +35,24 @@ from semcli.pipeline.fusion import FusionParams, fuse
 from semcli.pipeline.grid import ElevationMap, GridGeometry
 from semcli.pipeline.height import SensorNoiseModel, compute_heights
 from semcli.pipeline.pose import gravity_pose, static_pose
-from semcli.pipeline.segment import Segmenter
+from semcli.pipeline.segment import RecordedSegmenter, Segmenter
 from semcli.pipeline.timing import STAGES
 from semcli.pipeline.workspace import Workspace
 
 SKIP_NO_POSE = "no pose on /tf"
 SKIP_NO_IMU = "no IMU sample yet"
 SKIP_NO_COLOR = "no color image for the model segmenter"
+SKIP_NO_LABELS = "no recorded labels"
 
 
 def noise_model(cfg: SensorConfig) -> SensorNoiseModel:
     """The D455 noise model with the values the config sets (null keeps the default)."""
-    return replace(SensorNoiseModel(), **{k: v for k, v in cfg.model_dump().items() if v is not None})
+    return SensorNoiseModel(**cfg.set_values())
 
 
 def fusion_params(cfg: FusionConfig) -> FusionParams:
-    """Fusion parameters with the values the config sets (null keeps the default)."""
-    try:
-        return replace(FusionParams(), **{k: v for k, v in cfg.model_dump().items() if v is not None})
-    except ValueError as exc:
-        raise InputError(f"config fusion: {exc}") from exc
+    """Fusion parameters with the values the config sets (null keeps the default; validated by FusionConfig)."""
+    return FusionParams(**cfg.set_values())
 
 
 def rotation_covariance(cfg: PoseConfig) -> np.ndarray:
@@ -179,7 +177,8 @@ def run_pipeline(
 
     ``console`` shows a progress bar; ``on_cloud`` receives each frame's cloud outside the timed stages (its
     arrays live in the run's workspace: copy what must outlive the call);
-    ``needs_color`` (a model segmenter) skips and counts depth frames that came without a color image.
+    ``needs_color`` (a model segmenter) skips and counts depth frames that came without a color image; the
+    recorded segmenter skips and counts frames without recorded labels.
     """
     noise, fusion = noise_model(cfg.sensor), fusion_params(cfg.fusion)
     rot_cov = rotation_covariance(cfg.pose)
@@ -214,6 +213,9 @@ def run_pipeline(
             if needs_color and frame.color is None:
                 skipped[SKIP_NO_COLOR] += 1
                 continue
+            if isinstance(segmenter, RecordedSegmenter) and frame.ground_truth is None:
+                skipped[SKIP_NO_LABELS] += 1  # e.g. the last frame of a cut-off recording: its labels were lost
+                continue
             if emap is None:
                 emap = ElevationMap(map_geometry(cfg.map, pose))
             t0 = clock()
@@ -238,6 +240,7 @@ def run_pipeline(
         if read == 0:
             raise InputError(f"{session}: no frames to map")
         hint = " (use --pose static or --pose imu)" if SKIP_NO_POSE in skipped else ""
+        hint += " (use --segmenter model --model CKPT)" if SKIP_NO_LABELS in skipped else ""
         raise InputError(f"{session}: none of its {read} frames could be mapped ({', '.join(skipped)}){hint}")
     return RunResult(
         emap=emap,

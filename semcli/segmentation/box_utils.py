@@ -90,12 +90,6 @@ def fast_nms_mask(sorted_boxes: Tensor, iou_threshold: float) -> Tensor:
     return iou.amax(dim=-2) <= iou_threshold
 
 
-def fast_nms(boxes: Tensor, scores: Tensor, iou_threshold: float) -> Tensor:
-    """Fast NMS for one class: indices of the kept boxes, by decreasing score."""
-    order = scores.argsort(descending=True)
-    return order[fast_nms_mask(boxes[order], iou_threshold)]
-
-
 def box_region(boxes: Tensor, height: int, width: int, padding: int = 1) -> Tensor:
     """[N, height, width] bool: pixels inside each normalised corner box (grown by ``padding`` pixels, as
     YOLACT's crop does), so that masks can be cropped to their box."""

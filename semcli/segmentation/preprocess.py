@@ -22,6 +22,8 @@ def normalize(images: Tensor) -> Tensor:
 
 def to_tensor(rgb: np.ndarray, input_size: int) -> Tensor:
     """(H, W, 3) uint8 RGB -> [1, 3, input_size, input_size] normalised float32 (bilinear, antialiased resize)."""
+    if not rgb.flags.writeable:  # decoded straight from a message buffer: torch wants memory it may write
+        rgb = rgb.copy()
     x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None].float()
     if x.shape[-2:] != (input_size, input_size):
         x = functional.interpolate(

@@ -33,6 +33,7 @@ class ImportReport:
     aligned: bool
 
     def line(self) -> str:
+        """The one-line summary printed after an import."""
         p = self.pairing
         return (
             f"{self.source} -> {self.out}: {self.frames} frames ({p.pairs} pairs by {p.method}; dropped "

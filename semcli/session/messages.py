@@ -45,15 +45,18 @@ def _types() -> Any:
 
 
 def stamp(ns: int) -> Any:
+    """A builtin_interfaces/Time from nanoseconds since the epoch."""
     t = _types()["builtin_interfaces/msg/Time"]
     return t(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
 
 
 def stamp_ns(msg_stamp: Any) -> int:
+    """Nanoseconds since the epoch of a builtin_interfaces/Time (exact integer arithmetic)."""
     return int(msg_stamp.sec) * 1_000_000_000 + int(msg_stamp.nanosec)
 
 
 def header(ns: int, frame_id: str) -> Any:
+    """A std_msgs/Header stamped ``ns`` in ``frame_id``."""
     return _types()["std_msgs/msg/Header"](stamp=stamp(ns), frame_id=frame_id)
 
 
@@ -92,6 +95,7 @@ def image_array(msg: Any, topic: str) -> np.ndarray:
 
 
 def compressed_image_msg(ns: int, frame_id: str, data: bytes, fmt: str) -> Any:
+    """A sensor_msgs/CompressedImage holding already encoded ``data`` in format ``fmt``."""
     return _types()[COMPRESSED_IMAGE](header=header(ns, frame_id), format=fmt, data=np.frombuffer(data, dtype=np.uint8))
 
 
@@ -116,6 +120,7 @@ def camera_info_msg(ns: int, frame_id: str, k: CameraIntrinsics) -> Any:
 
 
 def intrinsics_from_camera_info(msg: Any) -> CameraIntrinsics:
+    """CameraIntrinsics from a CameraInfo (K and distortion); the inverse of camera_info_msg."""
     k = np.asarray(msg.k, dtype=float)
     return CameraIntrinsics(
         width=int(msg.width),
@@ -177,10 +182,12 @@ def transform_stamped_msg(ns: int, parent: str, child: str, t: RigidTransform) -
 
 
 def tf_message(transforms: list[Any]) -> Any:
+    """A tf2_msgs/TFMessage of TransformStamped messages."""
     return _types()[TF_MESSAGE](transforms=transforms)
 
 
 def rigid_from_transform_msg(msg: Any) -> RigidTransform:
+    """A RigidTransform from a geometry_msgs/Transform (translation + unit quaternion)."""
     tr, ro = msg.translation, msg.rotation
     return RigidTransform(
         matrix_from_quaternion(np.array([ro.x, ro.y, ro.z, ro.w])), np.array([tr.x, tr.y, tr.z], float)
@@ -188,6 +195,7 @@ def rigid_from_transform_msg(msg: Any) -> RigidTransform:
 
 
 def imu_msg(frame_id: str, s: ImuSample, accel_var: float, gyro_var: float) -> Any:
+    """A sensor_msgs/Imu of one sample (orientation unknown: its covariance[0] = -1, as the message defines)."""
     ty = _types()
     v3 = ty["geometry_msgs/msg/Vector3"]
     cov_unknown = np.zeros(9)
@@ -204,6 +212,7 @@ def imu_msg(frame_id: str, s: ImuSample, accel_var: float, gyro_var: float) -> A
 
 
 def imu_sample_from_msg(msg: Any) -> ImuSample:
+    """An ImuSample (header stamp, specific force, angular rate) from a sensor_msgs/Imu."""
     a, g = msg.linear_acceleration, msg.angular_velocity
     return ImuSample(
         stamp_ns=stamp_ns(msg.header.stamp),
@@ -213,6 +222,7 @@ def imu_sample_from_msg(msg: Any) -> ImuSample:
 
 
 def map_meta_data_msg(ns: int, resolution: float, rows: int, cols: int, origin_xy: tuple[float, float]) -> Any:
+    """A nav_msgs/MapMetaData describing a ground-truth grid (origin = its lower-left corner in the map)."""
     ty = _types()
     pose = ty["geometry_msgs/msg/Pose"](
         position=ty["geometry_msgs/msg/Point"](x=origin_xy[0], y=origin_xy[1], z=0.0),

@@ -24,6 +24,7 @@ from rosbags.interfaces import Connection
 from rosbags.rosbag1 import Reader as Ros1Reader
 from rosbags.rosbag2 import Reader as Ros2Reader
 from rosbags.serde import SerdeError
+from zstandard import ZstdError
 
 from semcli.errors import InputError
 from semcli.session import messages as m
@@ -31,6 +32,8 @@ from semcli.session import messages as m
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 ROS1_MAGIC = b"#ROSBAG V2.0\n"
 SQLITE_MAGIC = b"SQLite format 3\x00"
+CORRUPT_RECORD = (McapError, ValueError, struct.error, EOFError, ZstdError, RuntimeError)
+"""What parsing a damaged MCAP record raises (lz4 raises RuntimeError on corrupt data, zstandard ZstdError)."""
 STRAY_TAIL = 4
 """librealsense appends this many bytes to serialised images; a strict deserialiser rejects them."""
 
@@ -220,7 +223,7 @@ class McapRecording(Recording):
                     break
                 try:
                     records = [] if data_end else _parse_record(opcode, body)
-                except (McapError, ValueError, struct.error, EOFError) as exc:
+                except CORRUPT_RECORD as exc:
                     reason = f"corrupt record (opcode {opcode:#x}) at byte {pos}: {exc}"
                     break
                 for rec in records:

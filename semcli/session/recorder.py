@@ -117,6 +117,7 @@ class SessionFrameWriter:
         w.write_depth(depth_ns, depth_mm, aligned=self.aligned)
 
     def write_imu(self, samples: list[ImuSample]) -> None:
+        """Write the IMU samples that arrived with a frameset."""
         for s in samples:
             self.writer.write_imu(s)
 
@@ -135,6 +136,7 @@ class RecordSummary:
     stopped_by: str = ""
 
     def rate(self, stream: str) -> float:
+        """Frames per second received on ``stream`` so far (0 before any time has passed)."""
         return self.received.get(stream, 0) / self.elapsed_s if self.elapsed_s > 0 else 0.0
 
     def status_line(self) -> Text:

@@ -15,6 +15,8 @@ from typing import IO, Any
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
+from semcli.atomic import output_folder
+from semcli.errors import InputError
 from semcli.pipeline.frame import CameraIntrinsics, ImuSample, RigidTransform
 from semcli.session import messages as m
 from semcli.session import topics
@@ -38,7 +40,9 @@ class SessionWriter:
         self._target = self.path
         self._atomic = atomic
         self._file_path = self.path.with_name(f".{self.path.name}.partial") if atomic else self.path
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if self.path.is_dir():
+            raise InputError(f"{self.path}: is a folder, expected the path of a session file")
+        output_folder(self.path.parent)
         self._file: IO[bytes] = open(self._file_path, "wb")  # noqa: SIM115 - closed in close()
         comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=comp)
@@ -79,9 +83,11 @@ class SessionWriter:
     # Typed helpers for the session topics -------------------------------------------------------
 
     def write_camera_info(self, topic: str, ns: int, frame_id: str, k: CameraIntrinsics) -> None:
+        """The CameraInfo of ``k`` on ``topic``."""
         self.write(topic, m.CAMERA_INFO, m.camera_info_msg(ns, frame_id, k), ns)
 
     def write_color(self, ns: int, rgb: np.ndarray) -> None:
+        """An uncompressed RGB image (rgb8) on the color topic."""
         self.write(topics.COLOR, m.IMAGE, m.image_msg(ns, topics.COLOR_OPTICAL_FRAME, rgb, "rgb8"), ns)
 
     def write_color_compressed(self, ns: int, data: bytes, fmt: str) -> None:
@@ -96,13 +102,16 @@ class SessionWriter:
         self.write(topic, m.IMAGE, m.image_msg(ns, frame, depth_mm, "16UC1"), ns)
 
     def write_imu(self, s: ImuSample, *, accel_var: float = 0.0, gyro_var: float = 0.0) -> None:
+        """One combined IMU sample on the IMU topic, in the IMU optical frame."""
         self.write(topics.IMU, m.IMU_MSG, m.imu_msg(topics.IMU_OPTICAL_FRAME, s, accel_var, gyro_var), s.stamp_ns)
 
     def write_tf(self, ns: int, parent: str, child: str, t: RigidTransform, *, static: bool = False) -> None:
+        """The pose of ``child`` in ``parent`` on /tf (or /tf_static with ``static``)."""
         msg = m.tf_message([m.transform_stamped_msg(ns, parent, child, t)])
         self.write(topics.TF_STATIC if static else topics.TF, m.TF_MESSAGE, msg, ns)
 
     def write_ground_truth_frame(self, ns: int, class_image: np.ndarray, instance_image: np.ndarray) -> None:
+        """The exact per-pixel class (mono8) and instance (16UC1) images of one frame."""
         frame = topics.COLOR_OPTICAL_FRAME
         self.write(topics.GT_CLASS_IMAGE, m.IMAGE, m.image_msg(ns, frame, class_image, "mono8"), ns)
         self.write(topics.GT_INSTANCE_IMAGE, m.IMAGE, m.image_msg(ns, frame, instance_image, "16UC1"), ns)

@@ -4,13 +4,13 @@ person, door), split by scene so that no scene appears in two splits."""
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from pycocotools import mask as mask_utils
 
+from semcli.atomic import output_folder, write_atomically
 from semcli.classes import SEGMENTATION_CLASSES
 from semcli.pipeline.frame import RigidTransform
 from semcli.synth.camera import d455_intrinsics, make_trajectory, rotation_zyx
@@ -70,20 +70,14 @@ def random_view(
     return RigidTransform(turn @ pose.rotation @ tilt, pose.translation)
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.partial")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
 def write_dataset(root: Path, spec: DatasetSpec) -> dict[str, int]:
     """Render the data set under ``root`` ({split}/*.jpg, annotations/instances_{split}.json); returns the
     number of images per split. Scene ids are global and consecutive, so splits never share a scene."""
     k = d455_intrinsics(spec.width, spec.height)
-    (root / "annotations").mkdir(parents=True, exist_ok=True)
+    output_folder(root / "annotations")
     scene_id, counts = 0, {}
     for name, n_images in zip(SPLITS, spec.split, strict=True):
-        (root / name).mkdir(parents=True, exist_ok=True)
+        output_folder(root / name)
         images: list[dict] = []
         annotations: list[dict] = []
         while len(images) < n_images:
@@ -100,7 +94,7 @@ def write_dataset(root: Path, spec: DatasetSpec) -> dict[str, int]:
                 color, hits, _ = color_view(Raycaster(scene.mesh_at(t)), scene, pose, k, texture_seed, rng)
                 image_id = len(images) + 1
                 file_name = f"{scene_id:05d}_{j:02d}.jpg"
-                _atomic_write(root / name / file_name, encode_jpeg(color, spec.jpeg_quality))
+                write_atomically(root / name / file_name, encode_jpeg(color, spec.jpeg_quality))
                 images.append(
                     {"id": image_id, "file_name": file_name, "width": k.width, "height": k.height, "scene_id": scene_id}
                 )
@@ -114,6 +108,6 @@ def write_dataset(root: Path, spec: DatasetSpec) -> dict[str, int]:
             "annotations": annotations,
             "categories": CATEGORIES,
         }
-        _atomic_write(root / "annotations" / f"instances_{name}.json", json.dumps(coco).encode())
+        write_atomically(root / "annotations" / f"instances_{name}.json", json.dumps(coco).encode())
         counts[name] = len(images)
     return counts
