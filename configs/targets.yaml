@@ -4,3 +4,14 @@ sample_session:
   floor_height_mae_m: 0.0015      # floor cells away from height jumps: mean absolute error (1% of the 15 cm riser)
   tread_height_mae_m: 0.0015      # stair-tread cells away from height jumps
   semantic_cell_accuracy: 0.95    # share of observed cells whose class matches the ground-truth class grid
+
+# Segmentation regression figures (issue 4): the shipped lite checkpoint on the sample data set's test split, as
+# measured by `semcli eval --model sample_data/segmenter.pt --data sample_data/dataset --split test --threads 1`
+# (mask mAP 0.0410, AP50 0.0947, box mAP 0.118 when recorded). tests/test_segmenter_regression.py fails below them.
+segmenter:
+  checkpoint: sample_data/segmenter.pt
+  data: sample_data/dataset
+  split: test
+  mask_map: 0.040
+  mask_ap50: 0.090
+  box_map: 0.110
