@@ -7,11 +7,11 @@ sample_session:
 
 # Segmentation regression figures (issue 4): the shipped lite checkpoint on the sample data set's test split, as
 # measured by `semcli eval --model sample_data/segmenter.pt --data sample_data/dataset --split test --threads 1`
-# (mask mAP 0.0410, AP50 0.0947, box mAP 0.118 when recorded). tests/test_segmenter_regression.py fails below them.
+# (mask mAP 0.0993, AP50 0.1658, box mAP 0.1350 when recorded). tests/test_segmenter_regression.py fails below them.
 segmenter:
   checkpoint: sample_data/segmenter.pt
   data: sample_data/dataset
   split: test
-  mask_map: 0.040
-  mask_ap50: 0.090
-  box_map: 0.110
+  mask_map: 0.098
+  mask_ap50: 0.165
+  box_map: 0.134
