@@ -7,7 +7,7 @@ map:
   center: auto              # [x, y] in the map frame, or auto: a quarter of the smaller side ahead of the first camera
 
 segmenter:
-  kind: recorded            # recorded (the session's per-pixel labels) | model (YOLACT checkpoint)
+  kind: model               # model (YOLACT checkpoint) | recorded (a synthetic session's per-pixel labels)
   model: null               # checkpoint for kind: model; null = sample_data/segmenter.pt
   score_threshold: 0.3      # detections below this score are dropped
 
