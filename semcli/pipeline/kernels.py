@@ -14,14 +14,41 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 POLICY_INFLATE = 0
 POLICY_KEEP_HIGHER = 1
 EVIDENCE_FLOOR = 1e-20
 """Decayed class evidence below this is set to 0, so it never reaches float32 subnormals (slow arithmetic)."""
 
+PREFETCH_CELLS = 16
+"""update_cells prefetches the map layers of the cell this many cells ahead: cells come in touch order, which
+strides through the layers, so the misses then overlap instead of stalling each cell's update in turn."""
+PREFETCH_POINTS = 64
+"""accumulate_cells prefetches the cell slot of the point this many points ahead (a few cell runs ahead)."""
+
 _JIT = {"cache": True, "error_model": "numpy"}
+
+
+@intrinsic
+def _prefetch(typingctx: object, array: types.Array, index: types.Integer) -> tuple:
+    """Hint the CPU to fetch element ``index`` (flat, C order) of ``array`` into the cache to be written
+    (llvm.prefetch: write, keep in all levels); it never faults and changes no value."""
+
+    def codegen(context: object, builder: ir.IRBuilder, signature: object, args: tuple) -> object:
+        data = context.make_array(signature.args[0])(context, builder, args[0]).data
+        i8p, i32 = ir.IntType(8).as_pointer(), ir.IntType(32)
+        fn = cgutils.get_or_insert_function(
+            builder.module, ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32]), "llvm.prefetch.p0i8"
+        )
+        address = builder.bitcast(builder.gep(data, [args[1]]), i8p)
+        builder.call(fn, [address, ir.Constant(i32, 1), ir.Constant(i32, 3), ir.Constant(i32, 1)])
+        return context.get_dummy_value()
+
+    return types.void(array, index), codegen
 
 
 @njit(**_JIT)
@@ -231,7 +258,7 @@ def accumulate_cells(
     (``slot[cell] = k``, ``cells[k] = cell``) and get ``sums[k] = (Σw, Σw·p)`` and ``votes[k]`` = points per
     class; update_cells resets ``slot``. Capacity ≥ min(points, rows·cols). Consecutive points in one cell
     (neighbouring pixels) look the cell up once and are summed in registers, as are their votes while the label
-    stays the same."""
+    stays the same. The slot of the point PREFETCH_POINTS ahead is prefetched at each new run."""
     nclass = votes.shape[1]
     touched = 0
     run_cell, k, run_w, run_wh = -1, 0, 0.0, 0.0
@@ -252,6 +279,8 @@ def accumulate_cells(
                 sums[k, 1] += run_wh
             if cell < 0:
                 break
+            if i + PREFETCH_POINTS < n and flat[i + PREFETCH_POINTS] >= 0:
+                _prefetch(slot, flat[i + PREFETCH_POINTS])
             k = slot[cell]
             if k < 0:  # the cell's first point this frame
                 k = touched
@@ -290,10 +319,18 @@ def update_cells(
 ) -> None:
     """One gated, clamped Kalman update and one decayed evidence update per cell accumulate_cells touched (see
     fusion.py), resetting their ``slot`` to −1. The layers come flattened (cell = row·cols + col), which spares
-    two integer divisions per cell."""
+    two integer divisions per cell; they are prefetched PREFETCH_CELLS cells ahead."""
     nclass = evidence.shape[1]
     for k in range(touched):
         c = cells[k]
+        if k + PREFETCH_CELLS < touched:
+            ahead = cells[k + PREFETCH_CELLS]
+            _prefetch(height, ahead)
+            _prefetch(variance, ahead)
+            _prefetch(count, ahead)
+            _prefetch(evidence, ahead * nclass)
+            _prefetch(evidence, ahead * nclass + nclass - 1)  # a cell's evidence may span two cache lines
+            _prefetch(slot, ahead)
         slot[c] = -1
         mvar = 1.0 / sums[k, 0]
         meas = sums[k, 1] * mvar
