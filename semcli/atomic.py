@@ -6,10 +6,14 @@ InputError naming the path, not an OSError traceback.
 
 from __future__ import annotations
 
+import json
 import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 from semcli.errors import InputError
 
@@ -44,3 +48,22 @@ def write_atomically(target: Path, data: bytes) -> None:
     """Write ``data`` to ``target`` through a temporary file beside it, so no reader sees half a file."""
     with atomic_path(target) as tmp:
         tmp.write_bytes(data)
+
+
+def write_json(path: Path, data: Any) -> None:
+    """Pretty JSON, written atomically (non-finite floats become null)."""
+    text = json.dumps(json_safe(data), indent=2, default=str)
+    write_atomically(path, (text + "\n").encode())
+
+
+def json_safe(v: Any) -> Any:
+    """The same data with numpy scalars as Python numbers and non-finite floats as None (valid JSON)."""
+    if isinstance(v, dict):
+        return {k: json_safe(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [json_safe(x) for x in v]
+    if isinstance(v, float | np.floating):
+        return float(v) if np.isfinite(v) else None
+    if isinstance(v, np.integer):
+        return int(v)
+    return v

@@ -18,7 +18,7 @@ from matplotlib.figure import Figure
 from rasterio.crs import CRS
 from rasterio.transform import Affine
 
-from semcli.atomic import atomic_path, write_atomically
+from semcli.atomic import atomic_path, json_safe, write_json
 from semcli.classes import MAP_CLASSES, UNOBSERVED
 from semcli.pipeline.grid import ElevationMap, GridGeometry, traversable
 from semcli.pipeline.plots import class_colors, height_figure, hex_rgb, profile_figure, profile_line, semantic_figure
@@ -31,24 +31,6 @@ MAP_BANDS: tuple[tuple[str, str], ...] = (
     ("variance", "m^2"),
     ("count", "measurements"),
 )
-
-
-def write_json(path: Path, data: Any) -> None:
-    """Pretty JSON, written atomically (non-finite floats become null)."""
-    text = json.dumps(_finite(data), indent=2, default=str)
-    write_atomically(path, (text + "\n").encode())
-
-
-def _finite(v: Any) -> Any:
-    if isinstance(v, dict):
-        return {k: _finite(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [_finite(x) for x in v]
-    if isinstance(v, float | np.floating):
-        return float(v) if np.isfinite(v) else None
-    if isinstance(v, np.integer):
-        return int(v)
-    return v
 
 
 def map_transform(geometry: GridGeometry) -> Affine:
@@ -131,7 +113,7 @@ def write_npz(path: Path, emap: ElevationMap, layers: dict[str, np.ndarray], met
         **layers,
         "resolution": np.float64(g.resolution),
         "origin_xy": np.asarray(g.origin_xy, np.float64),
-        "metadata_json": np.asarray(json.dumps(_finite(metadata), default=str)),
+        "metadata_json": np.asarray(json.dumps(json_safe(metadata), default=str)),
     }
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
         np.savez_compressed(f, **arrays)

@@ -23,7 +23,7 @@ from pycocotools import mask as mask_utils
 from rich.console import Console
 from rich.table import Table
 
-from semcli.segmentation.checkpoint import atomic_path, write_json_atomic
+from semcli.atomic import atomic_path, write_json
 from semcli.segmentation.data import CocoSegmentation
 from semcli.segmentation.postprocess import postprocess
 
@@ -224,8 +224,8 @@ def write_report(
     """Write metrics.json, results_segm.json / results_bbox.json (COCO results) and pr_curve.png into out_dir."""
     payload = {**extra, "speed_ms": speed_summary(inference)}
     payload.update({"mask": asdict(metrics["segm"]), "box": asdict(metrics["bbox"])})
-    write_json_atomic(out_dir / "results_segm.json", inference.mask_results)
-    write_json_atomic(out_dir / "results_bbox.json", inference.box_results)
-    write_json_atomic(out_dir / "metrics.json", payload)
+    write_json(out_dir / "results_segm.json", inference.mask_results)
+    write_json(out_dir / "results_bbox.json", inference.box_results)
+    write_json(out_dir / "metrics.json", payload)
     plot_pr_curves(metrics, out_dir / "pr_curve.png")
     return payload

@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from semcli.atomic import write_json
 from semcli.errors import InputError
-from semcli.segmentation.checkpoint import write_json_atomic
 from semcli.segmentation.data import available_splits, image_path, load_coco, split_files
 
 DEFAULT_SIZES: dict[str, int] = {"train": 500, "val": 150, "test": 150}
@@ -116,10 +116,10 @@ def split_dataset(
             "annotations": [a for a in coco.dataset["annotations"] if a["image_id"] in wanted],
             "categories": coco.dataset["categories"],
         }
-        write_json_atomic(out_dir / "annotations" / f"instances_{name}.json", payload)
+        write_json(out_dir / "annotations" / f"instances_{name}.json", payload)
         manifest["splits"][name] = [
             {"file_name": r["file_name"], "sha256": hashes[info["id"]], "scene_id": info.get("scene_id")}
             for r, info in zip(rel, chosen, strict=True)
         ]
-    write_json_atomic(out_dir / "split_manifest.json", manifest)
+    write_json(out_dir / "split_manifest.json", manifest)
     return manifest

@@ -29,16 +29,10 @@ from rich.table import Table
 from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader
 
+from semcli.atomic import atomic_path, write_json
 from semcli.errors import InputError, SemcliError
 from semcli.segmentation.check import check_split, report_table
-from semcli.segmentation.checkpoint import (
-    atomic_path,
-    capture_rng,
-    load_checkpoint,
-    restore_rng,
-    save_checkpoint,
-    write_json_atomic,
-)
+from semcli.segmentation.checkpoint import capture_rng, load_checkpoint, restore_rng, save_checkpoint
 from semcli.segmentation.config import ModelConfig, load_model_config, model_config_from_dict
 from semcli.segmentation.data import CocoSegmentation, available_splits, category_names, collate, load_coco, split_files
 from semcli.segmentation.evaluation import evaluate
@@ -364,10 +358,10 @@ class Trainer:
         """Check the data (unless disabled) and write the split manifest, resolved config and environment."""
         out = self.config.out
         if self.config.check_data:
-            write_json_atomic(out / "split_manifest.json", self.check_data())
+            write_json(out / "split_manifest.json", self.check_data())
         resolved = {"train": self.config.model_dump(mode="json"), "model": self.model_cfg.model_dump(mode="json")}
-        write_json_atomic(out / "config.json", {**resolved, "classes": self.classes})
-        write_json_atomic(out / "environment.json", environment(self.config.device, self.dist.world))
+        write_json(out / "config.json", {**resolved, "classes": self.classes})
+        write_json(out / "environment.json", environment(self.config.device, self.dist.world))
 
     def train_epoch(self) -> dict[str, float]:
         """One epoch over this rank's share of the train split; returns mean loss terms (averaged over ranks)."""
