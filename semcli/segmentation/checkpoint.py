@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from semcli.atomic import atomic_path
-from semcli.errors import InputError
+from semcli.errors import InputError, first_line
 
 REQUIRED_KEYS = ("model", "model_config", "classes")
 RESUME_KEYS = ("optimizer", "scheduler", "epoch", "rng", "train_config")
@@ -57,7 +57,7 @@ def load_checkpoint(path: Path, *, for_resume: bool = False) -> dict[str, Any]:
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:
-        raise InputError(f"{path}: not a readable checkpoint ({exc})") from exc
+        raise InputError(f"{path}: not a readable checkpoint ({first_line(exc)})") from exc
     wanted = REQUIRED_KEYS + (RESUME_KEYS if for_resume else ())
     missing = [k for k in wanted if not isinstance(state, dict) or k not in state]
     if missing:

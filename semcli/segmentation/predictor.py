@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from semcli.errors import InputError
+from semcli.errors import InputError, first_line
 from semcli.segmentation.checkpoint import load_checkpoint
 from semcli.segmentation.config import ModelConfig, model_config_from_dict
 from semcli.segmentation.postprocess import Detections, postprocess
@@ -24,11 +24,6 @@ def class_image_from_detections(dets: Detections, shape: tuple[int, int]) -> np.
     return out
 
 
-def _first_line(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()
-    return text[0] if text else type(exc).__name__
-
-
 class Predictor:
     """A model in eval mode with its class names; ``predict`` and ``class_image`` take (H, W, 3) uint8 RGB."""
 
@@ -42,10 +37,7 @@ class Predictor:
     def from_checkpoint(cls, path: str | Path, device: str = "cpu", score_threshold: float = 0.3) -> Predictor:
         """Load ``{"model", "model_config", "classes", ...}``; a missing, corrupt or mismatching file -> InputError."""
         path = Path(path)
-        try:
-            ckpt = load_checkpoint(path)
-        except InputError as exc:  # torch's load errors span several lines; the CLI contract is one
-            raise InputError(_first_line(exc)) from exc
+        ckpt = load_checkpoint(path)
         cfg = model_config_from_dict(ckpt["model_config"], f"in checkpoint {path}")
         classes = ckpt["classes"]
         if not isinstance(classes, list) or not classes or not all(isinstance(c, str) for c in classes):
@@ -54,7 +46,7 @@ class Predictor:
         try:
             model.load_state_dict(ckpt["model"])
         except (RuntimeError, TypeError, AttributeError) as exc:
-            raise InputError(f"checkpoint {path}: weights do not match its model_config ({_first_line(exc)})") from exc
+            raise InputError(f"checkpoint {path}: weights do not match its model_config ({first_line(exc)})") from exc
         return cls(model, cfg, classes, device, score_threshold)
 
     def predict(self, rgb: np.ndarray) -> Detections:
