@@ -186,7 +186,8 @@ def plot_curves(history: list[dict[str, Any]], iter_losses: list[float], out: Pa
             ax.plot(*zip(*points, strict=True), marker="o", label=label)
     ax.set(xlabel="epoch", ylabel="AP", title="validation", ylim=(0, 1))
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    if ax.get_legend_handles_labels()[0]:  # no validation yet (e.g. training without a val split): no legend
+        ax.legend(fontsize=8)
     fig.tight_layout()
     with atomic_path(out / "map.png") as tmp:
         fig.savefig(tmp, format="png", dpi=100)
