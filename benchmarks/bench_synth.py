@@ -30,4 +30,4 @@ def test_bench_capture_848x480(benchmark) -> None:
 
 def test_bench_ground_truth_grid(benchmark) -> None:
     grid = benchmark.pedantic(ground_truth_grid, args=(SCENE, 0.05), rounds=3, iterations=1)
-    assert np.isfinite(grid.height).all()
+    assert np.isfinite(grid.height).mean() > 0.9  # the room; the margin beyond the walls is nan
