@@ -8,13 +8,12 @@ invalid depth (0, nan, outside [min_depth, max_depth]) or that project outside t
 
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from semcli.atomic import write_atomically
 from semcli.errors import InputError
 from semcli.pipeline.frame import Frame
 from semcli.pipeline.kernels import cloud_kernel
@@ -139,13 +138,4 @@ def write_ply(path: Path, cloud: SemanticCloud, palette: np.ndarray | None = Non
         f"element vertex {n}\nproperty float x\nproperty float y\nproperty float z\nproperty uchar label\n"
         "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n"
     )
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(header.encode("ascii"))
-            f.write(rec.tobytes())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_atomically(Path(path), header.encode("ascii") + rec.tobytes())
