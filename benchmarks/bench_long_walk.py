@@ -133,15 +133,20 @@ def measure(session: Path) -> list[str]:
     window = max(1, total // 10)
     lines = [f"long walk: {total} frames, {whole['path_m']:.1f} m of path, {WIDTH}x{HEIGHT}, tiles of {whole['tile']}"]
     previous: dict[str, Any] | None = None
+    matched: list[tuple[float, float]] = []  # (ms at the mark, ms of the same frames into an empty map)
     for mark in MARKS:
         n = max(1, round(mark * total))
         part = whole if n == total else _fresh(str(session), n)
         span = slice(max(1, n - window), max(n, 2))  # frame 0 compiles the kernels (timing.py leaves it out)
         ms = sum(stages[span]) / len(stages[span]) / 1e6
         read_ms = sum(reads[span]) / len(reads[span]) / 1e6
+        control = _fresh(str(session), span.stop - span.start + 1, skip=span.start - 1)["stages_ns"][1:]
+        alone_ms = sum(control) / max(len(control), 1) / 1e6  # its first frame is the one before the span
+        matched.append((ms, alone_ms))
         per_cell = (part["anon"] - part["anon_base"]) / max(part["observed_cells"], 1)
         lines.append(
-            f"  {100 * mark:3.0f}% ({n} frames): map stages {ms:.3f} ms/frame (reading {read_ms:.2f} ms), "
+            f"  {100 * mark:3.0f}% ({n} frames): map stages {ms:.3f} ms/frame (the same frames into an empty map "
+            f"{alone_ms:.3f} ms; reading {read_ms:.2f} ms), "
             f"peak RSS {part['peak_rss'] / 2**20:.0f} MiB (base {part['base_rss'] / 2**20:.0f} MiB; anonymous "
             f"{part['anon'] / 2**20:.0f} MiB, after frame 1 {part['anon_base'] / 2**20:.0f} MiB), "
             f"{part['observed_cells']:,} observed of {part['map_cells']:,} allocated cells, {per_cell:.0f} B "
@@ -151,11 +156,11 @@ def measure(session: Path) -> list[str]:
             f", outside the map {part['dropped']['outside_map']:,} px"
         )
         previous = part
-    control = _fresh(str(session), window, skip=total - window)
-    fresh_ms = sum(control["stages_ns"][1:]) / max(len(control["stages_ns"]) - 1, 1) / 1e6
+    (first_ms, first_alone), (last_ms, last_alone) = matched[0], matched[-1]
     lines.append(
-        f"  the last {window} frames into an empty map: {fresh_ms:.3f} ms/frame (at the end of the whole walk: "
-        f"{sum(stages[total - window + 1 :]) / (window - 1) / 1e6:.3f} ms/frame, the same frames)"
+        f"  100% against 10%: {100 * (last_ms / first_ms - 1):+.1f}% per frame; the frames themselves (each window "
+        f"into an empty map) {100 * (last_alone / first_alone - 1):+.1f}%; what the map adds "
+        f"{100 * (first_ms / first_alone - 1):+.1f}% at 10% and {100 * (last_ms / last_alone - 1):+.1f}% at 100%"
     )
     ratios = ", ".join(f"{t}: {r:.2f}x" for t, r in whole["tile_waste"].items())
     lines.append(f"  allocated / observed cells of the whole walk by tile size: {ratios}")
