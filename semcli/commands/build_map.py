@@ -1,5 +1,6 @@
 """`semcli build-map`: a recorded session → the semantic elevation map, its pictures, timing and accuracy reports;
-several sessions (or folders of them) → one map folder each, mapped in parallel, and one summary table."""
+several sessions (or folders of them) → one map folder each, mapped in parallel, and one summary table, or
+with --merge one map of them all."""
 
 from __future__ import annotations
 
@@ -33,6 +34,11 @@ QUIET = typer.Option(False, "--quiet", "-q", help="No progress bar or tables.")
 STRICT = typer.Option(False, "--strict", help="Warnings are errors: stop at the first one with exit status 1.")
 JOBS = typer.Option(1, "--jobs", "-j", min=1, help="Map several sessions in this many worker processes.")
 RAY = typer.Option(None, "--ray", help="Map the sessions as tasks on the Ray cluster at ADDRESS (semcli[ray]).")
+MERGE = typer.Option(
+    False,
+    "--merge",
+    help="Fuse the sessions (one map frame), in the order given, into one map in OUT (default out/merged).",
+)
 
 
 def _overrides(
@@ -74,9 +80,11 @@ def command(
     strict: bool = STRICT,
     jobs: int = JOBS,
     ray: str | None = RAY,
+    merge_: bool = MERGE,
 ) -> None:
     """Build the semantic elevation map of a session (default: the shipped sample session), or of several
-    sessions into OUT/<session name>/ each (--jobs N worker processes or --ray ADDRESS), with one summary table."""
+    sessions into OUT/<session name>/ each (--jobs N worker processes or --ray ADDRESS), with one summary table,
+    or (--merge) of several sessions in one map frame fused into one map in OUT."""
     # The pipeline (numba kernels, rasterio, matplotlib) is imported here so that `semcli --help` stays fast.
     from semcli.pipeline.batch import expand_sessions, is_session
     from semcli.pipeline.build import map_session
@@ -89,6 +97,9 @@ def command(
             raise InputError(f"{SAMPLE_SESSION}: the sample session is missing (make sample-data creates it)")
         sessions = [SAMPLE_SESSION]
     cfg = load_build_map_config(config, _overrides(segmenter, model, pose, max_frames, set_ or [], strict))
+    if merge_:
+        _merged(expand_sessions(sessions), cfg, out or Path("out") / "merged", config, ply, jobs, ray, console, quiet)
+        return
     if len(sessions) > 1 or ray is not None or (sessions[0].is_dir() and not is_session(sessions[0])):
         _batch(expand_sessions(sessions), cfg, out or Path("out"), config, ply, jobs, ray, console, quiet)
         return
@@ -136,3 +147,33 @@ def _batch(
     console.print(f"wrote {root}/ ({len(outcomes) - failed} of {len(outcomes)} sessions mapped, batch.json)")
     if failed:
         raise typer.Exit(1)
+
+
+def _merged(
+    sessions: list[Path],
+    cfg: BuildMapConfig,
+    out: Path,
+    config: Path | None,
+    ply: bool,
+    jobs: int,
+    ray: str | None,
+    console: Console,
+    quiet: bool,
+) -> None:
+    """Fuse the sessions into one map in OUT and print its tables; --jobs N / --ray are refused (one run, in order)."""
+    from semcli.pipeline.merge import merge_sessions, merged_table
+    from semcli.pipeline.report import summary_table
+    from semcli.pipeline.timing import timing_table
+
+    if jobs > 1 or ray is not None:
+        given = f"--jobs {jobs}" if jobs > 1 else "--ray"
+        raise InputError(f"--merge fuses the sessions frame by frame in one process, in order: drop {given}")
+    out = output_folder(out, create=False)
+    built = merge_sessions(sessions, cfg, out, config_file=config, ply=ply, console=None if quiet else console)
+    if not quiet:
+        console.print(timing_table(built.timing))
+        console.print(summary_table(built.report))
+        console.print(merged_table(built.report))
+    console.print(
+        f"wrote {out}/ (one map of {len(sessions)} sessions: map.tif, classes.tif, map.npz, ..., report.json)"
+    )

@@ -6,20 +6,22 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from rich.console import Console
 
 from semcli import notices
 from semcli.atomic import output_folder, output_set
 from semcli.config import REPO_ROOT, BuildMapConfig
 from semcli.frame import Frame
+from semcli.pipeline.accuracy import AccuracyReport
 from semcli.pipeline.checks import RunChecks
 from semcli.pipeline.cloud import SemanticCloud, write_ply
 from semcli.pipeline.export import OUTPUT_FILES, export_outputs
 from semcli.pipeline.inpaint import inpaint_holes
 from semcli.pipeline.plots import class_palette
 from semcli.pipeline.report import build_report, score
-from semcli.pipeline.run import run_pipeline
-from semcli.pipeline.segment import make_segmenter
+from semcli.pipeline.run import RunResult, run_pipeline
+from semcli.pipeline.segment import Segmenter, make_segmenter
 from semcli.pipeline.terrain_outputs import terrain_summary
 from semcli.pipeline.timing import TimingReport, machine_info, summarize
 from semcli.pipeline.traversability import terrain
@@ -69,8 +71,7 @@ def _map_into(
     console: Console | None,
 ) -> BuiltMap:
     """The run of :func:`map_session`, writing into the staging folder ``out``."""
-    ckpt = (cfg.segmenter.model or SAMPLE_MODEL) if cfg.segmenter.kind == "model" else None
-    seg = make_segmenter(cfg.segmenter.kind, ckpt, cfg.segmenter.score_threshold, session=session)
+    ckpt, seg = segmenter_of(cfg, session)
     on_cloud = None
     if ply:
         palette = class_palette(cfg.colors.model_dump())
@@ -103,11 +104,35 @@ def _map_into(
         inputs |= {"clock_jumps": {j.stream: j.count for j in source.clock_jumps}}
         inputs |= {"frames_in_session": len(source), "config_file": str(config_file) if config_file else None}
         inputs |= {"segmenter": cfg.segmenter.kind, "model": str(ckpt) if ckpt else None}
+    return write_map(out, cfg, notes, result, classes, inputs, checked, accuracy, gt_grids, timing)
+
+
+def segmenter_of(cfg: BuildMapConfig, session: str | Path) -> tuple[Path | None, Segmenter]:
+    """The run's checkpoint (None unless ``segmenter.kind`` is model) and segmenter; ``session`` labels its errors."""
+    ckpt = (cfg.segmenter.model or SAMPLE_MODEL) if cfg.segmenter.kind == "model" else None
+    return ckpt, make_segmenter(cfg.segmenter.kind, ckpt, cfg.segmenter.score_threshold, session=session)
+
+
+def write_map(
+    out: Path,
+    cfg: BuildMapConfig,
+    notes: notices.Notices,
+    result: RunResult,
+    classes: np.ndarray,
+    inputs: dict[str, Any],
+    checked: dict[str, Any],
+    accuracy: AccuracyReport | None,
+    gt_grids: tuple[np.ndarray, np.ndarray] | None,
+    timing: TimingReport,
+    sections: dict[str, Any] | None = None,
+) -> BuiltMap:
+    """The map's terrain, report.json (plus ``sections``, e.g. a merge's sessions) and every output file written
+    into ``out`` (a run's last step)."""
     inpainting = inpaint_holes(result.emap.height, cfg.map.resolution, cfg.inpaint)
     ground = terrain(inpainting.elevation, classes, cfg.map.resolution, cfg.robot)
     report = build_report(inputs, cfg, result, classes, accuracy, timing.to_dict())
     report["terrain"] = terrain_summary(ground, inpainting, cfg.map.resolution)
-    report |= {"checks": checked, "warnings": notes.summary()}
+    report |= {"checks": checked, "warnings": notes.summary(), **(sections or {})}
     export_outputs(
         out,
         result,

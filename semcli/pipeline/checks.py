@@ -117,6 +117,13 @@ class RunChecks:
             return "dominant planes", self._plane_tilt
         return None
 
+    def check_gravity(self) -> tuple[str, float] | None:
+        """:meth:`gravity_angle`, with a warning when it exceeds ``checks.gravity_tolerance_deg``."""
+        gravity = self.gravity_angle()
+        if gravity is not None and gravity[1] > self.cfg.checks.gravity_tolerance_deg:
+            self._warn_tilt(*gravity)
+        return gravity
+
     def finish(self, emap: ElevationMap, frames_processed: int, points: int) -> dict[str, Any]:
         """Judge the run: an InputError when no cell received a point, warnings for empty frames, a tilted map
         frame and implausible heights. Returns what report.json records of the checks."""
@@ -130,9 +137,7 @@ class RunChecks:
                 "frames-without-points",
                 f"{self.session}: {sum(self.empty.values())} of {frames_processed} frames gave no point ({causes})",
             )
-        gravity = self.gravity_angle()
-        if gravity is not None and gravity[1] > self.cfg.checks.gravity_tolerance_deg:
-            self._warn_tilt(*gravity)
+        gravity = self.check_gravity()
         lo, hi = self.cfg.checks.height_range
         h = emap.height[observed]
         outside = float(np.mean((h < lo) | (h > hi)))

@@ -15,7 +15,7 @@ import time
 from collections import Counter
 from collections.abc import Callable, Iterable
 from contextlib import nullcontext
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
@@ -162,6 +162,8 @@ class RunResult:
     segmenter_pixels: tuple[int, int] = (0, 0)
     """(agreeing, compared) pixels of a model segmenter's class images against the recorded labels, over the mapped
     frames that have labels (0, 0 with the recorded segmenter or without labels)."""
+    frame_points: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    """(frames through the stages,) points each of those frames put into a cell (they sum to ``points``)."""
 
     @cached_property
     def emap(self) -> ElevationMap:
@@ -247,6 +249,7 @@ def run_pipeline(
     workspace = Workspace()  # the stages' per-frame arrays, allocated once for the run
     rows: list[list[int]] = []
     read_ns: list[int] = []
+    frame_points: list[int] = []
     skipped: Counter[str] = Counter()
     trajectory: list[np.ndarray] = []
     views: list[np.ndarray] = []
@@ -303,6 +306,7 @@ def run_pipeline(
             rows.append([t1 - t0, t2 - t1, t3 - t2, t4 - t3])
             read_ns.append(t_read)
             points += reached
+            frame_points.append(reached)
             contributed += reached > 0
             truth = frame.ground_truth.class_image if frame.ground_truth is not None else None
             if reached and truth is not None and not isinstance(segmenter, RecordedSegmenter):
@@ -341,4 +345,5 @@ def run_pipeline(
         rotations=np.asarray(rotations, float).reshape(-1, 3, 3),
         dropped=dropped,
         segmenter_pixels=(agree, compared),
+        frame_points=np.asarray(frame_points, np.int64),
     )
