@@ -5,29 +5,40 @@ session with its counts and the totals."""
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
+from scipy.spatial.transform import Rotation
 from source_fixtures import semcli_run
 from synth_sessions import small_session
 
-from semcli.session import topics
+from semcli.session import messages, topics
 
 ARGS = ("--segmenter", "recorded", "--set", "map.resolution=0.04")
 SHARED = {topics.TF_STATIC, topics.GT_GRID_INFO, topics.GT_HEIGHT_GRID, topics.GT_CLASS_GRID}
 """Topics written once at the start that each part of a split recording keeps (the camera rig, the scene)."""
+TILT_DEG = 20.0
 Y_UP = json.dumps([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 
 
-def split_recording(src: Path, first: Path, second: Path, frames_in_first: int, second_metadata: dict | None = None):
+def split_recording(
+    src: Path,
+    first: Path,
+    second: Path,
+    frames_in_first: int,
+    second_metadata: dict[str, dict[str, str]] | None = None,
+    second_tf: Callable[[bytes], bytes] | None = None,
+) -> None:
     """Cut ``src`` after its ``frames_in_first``-th depth image with the mcap library: messages logged up to that
     image go to ``first``, later ones to ``second``, SHARED topics to both, and so does /tf's message at the cut:
     the second part's pose stream is already running at its first image (as a recorder's is), so that image's pose
     is interpolated between the same two samples as in ``src`` (scipy's Slerp gives a sample's time as the end of
-    the interval before it, which differs from the sample in the last bits)."""
+    the interval before it, which differs from the sample in the last bits). ``second_metadata`` is added to the
+    second part's metadata, ``second_tf`` rewrites each of its /tf messages (CDR bytes)."""
     with open(src, "rb") as f:
         reader = make_reader(f)
         messages = list(reader.iter_messages(log_time_order=True))
@@ -53,7 +64,8 @@ def split_recording(src: Path, first: Path, second: Path, frames_in_first: int, 
                 if ch.id not in channels:
                     sid = schemas[schema.id] if schema is not None else 0
                     channels[ch.id] = w.register_channel(ch.topic, ch.message_encoding, sid, dict(ch.metadata))
-                w.add_message(channels[ch.id], msg.log_time, msg.data, msg.publish_time, msg.sequence)
+                data = second_tf(msg.data) if part and second_tf is not None and ch.topic == topics.TF else msg.data
+                w.add_message(channels[ch.id], msg.log_time, data, msg.publish_time, msg.sequence)
             w.finish()
 
 
@@ -133,3 +145,33 @@ def test_merge_with_parallel_workers_is_refused(
     assert err.strip().splitlines() == [
         "error: --merge fuses the sessions frame by frame in one process, in order: drop --jobs 2"
     ]
+
+
+def tilted(data: bytes) -> bytes:
+    """A /tf message (CDR) with its parent frame turned TILT_DEG about x: T' = R_x T, a map frame that is not z-up."""
+    store = messages.typestore()
+    msg = store.deserialize_cdr(data, messages.TF_MESSAGE)
+    turn = Rotation.from_euler("x", TILT_DEG, degrees=True)
+    for tr in msg.transforms:
+        ro, t = tr.transform.rotation, tr.transform.translation
+        q = (turn * Rotation.from_quat([ro.x, ro.y, ro.z, ro.w])).as_quat()
+        ro.x, ro.y, ro.z, ro.w = (float(v) for v in q)
+        t.x, t.y, t.z = (float(v) for v in turn.apply([t.x, t.y, t.z]))
+    return bytes(store.serialize_cdr(msg, messages.TF_MESSAGE))
+
+
+def test_each_sessions_map_frame_is_checked_for_gravity_and_its_warnings_are_its_own(
+    halves: tuple[Path, Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    whole, first, _ = halves
+    turned = tmp_path / "turned.mcap"
+    split_recording(whole, tmp_path / "unused.mcap", turned, 3, second_tf=tilted)
+    out = tmp_path / "o"
+    code, _, err = semcli_run(capsys, "build-map", str(first), str(turned), "--merge", "--out", str(out), *ARGS, "-q")
+    assert code == 0, err
+    assert f"warning: {turned}: the map frame's z axis is" in err and f"warning: {first}:" not in err
+    rows = json.loads((out / "report.json").read_text())["merged"]["sessions"]
+    # three frames of a handheld walk average its accelerations out to a few degrees, well within the 10° tolerance
+    assert rows[0]["gravity"]["angle_deg"] < 6.0 and rows[0]["warnings"] == 0
+    assert rows[1]["gravity"]["from"] == "IMU" and abs(rows[1]["gravity"]["angle_deg"] - TILT_DEG) < 3.0
+    assert rows[1]["warnings"] == 1

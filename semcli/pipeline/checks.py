@@ -80,9 +80,11 @@ def plane_tilt_deg(normal: np.ndarray, camera_up: np.ndarray) -> float:
 class RunChecks:
     """Collects what the checks need frame by frame (:meth:`frame`) and judges the run (:meth:`finish`)."""
 
-    def __init__(self, cfg: BuildMapConfig, session: str) -> None:
+    def __init__(self, cfg: BuildMapConfig, session: str, *, gravity: bool = True) -> None:
         self.cfg = cfg
         self.session = session
+        self.gravity = gravity
+        """False: no gravity evidence is gathered (a merge checks each of its sessions' frames on their own)."""
         self.empty: Counter[str] = Counter()
         self._force = np.zeros(3)
         self._imu_frames = 0
@@ -97,6 +99,8 @@ class RunChecks:
             self.empty[EMPTY_NO_POINTS if valid.size else EMPTY_ALL_ZERO] += 1
             if valid.size and self._empty_median_m is None:
                 self._empty_median_m = float(np.median(valid))
+        if not self.gravity:
+            return
         rotation = np.asarray(pose.rotation, np.float64)
         if frame.imu and self._imu_frames < GRAVITY_FRAMES and self.cfg.pose.source != "imu":
             self._imu_frames += 1

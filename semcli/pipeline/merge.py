@@ -12,8 +12,9 @@ the whole recording bit for bit (tests/test_merge.py).
   turned differently, is an InputError naming both files and frames. Merging estimates and applies no rotation:
   the shared frame, z up, is the merged map's. With ``static`` or ``imu`` the pose source defines the frame (the
   camera at ``pose.height``, yaw 0), the same for every session: the sessions overlay where their cameras stood.
-- Gravity: the run's checks test the first session's first frames, as a single run does; each later session's
-  first frames are tested the same way (a map-not-gravity-aligned warning names that session).
+- Gravity: each session's first frames are checked as a single run checks its own (a map-not-gravity-aligned
+  warning names the session; report.json's ``checks.gravity`` is the first session's); the run's other checks
+  (frames without points, implausible heights) judge the merged run.
 - Ground truth: the first session's grid (the scene the map is placed in) scores the merged map; a later session
   with a different grid is a warning, its grid is not used.
 - report.json's ``merged`` lists each session with its frames (in the session, read, through the stages, mapped),
@@ -195,8 +196,8 @@ def _merge_into(
             notices.warn(code, message)
     tally.end()
     ckpt, seg = segmenter_of(cfg, label)
-    checks = RunChecks(cfg, label)
-    later = [RunChecks(cfg, str(s)) for s in sessions[1:]]
+    checks = RunChecks(cfg, label, gravity=False)
+    each = [RunChecks(cfg, str(s)) for s in sessions]  # the gravity check, on each session's first frames
     on_cloud = None
     if ply:
         palette = class_palette(cfg.colors.model_dump())
@@ -208,8 +209,7 @@ def _merge_into(
 
     def on_frame(frame: Frame, pose: RigidTransform, meas: HeightMeasurements) -> None:
         checks.frame(frame, pose, meas)
-        if tally.current > 0:
-            later[tally.current - 1].frame(frame, pose, meas)
+        each[tally.current].frame(frame, pose, meas)
         tally.processed_by.append(tally.current)
 
     total = sum(len(s) for s in sources)
@@ -228,12 +228,13 @@ def _merge_into(
     )
     tally.end()
     checked = checks.finish(result.emap, len(result.durations_ns), result.points)
-    gravity = [checked["gravity"]]
-    for k, c in enumerate(later, start=1):
+    gravity = []
+    for k, c in enumerate(each):
         tally.begin(k)
         found = c.check_gravity()
         gravity.append(None if found is None else {"from": found[0], "angle_deg": found[1]})
         tally.end()
+    checked["gravity"] = gravity[0]  # the map frame is placed by the first session
     truth = sources[0].ground_truth_grid
     for k, source in enumerate(sources[1:], start=1):
         grid = source.ground_truth_grid
