@@ -175,3 +175,36 @@ def test_each_sessions_map_frame_is_checked_for_gravity_and_its_warnings_are_its
     assert rows[0]["gravity"]["angle_deg"] < 6.0 and rows[0]["warnings"] == 0
     assert rows[1]["gravity"]["from"] == "IMU" and abs(rows[1]["gravity"]["angle_deg"] - TILT_DEG) < 3.0
     assert rows[1]["warnings"] == 1
+
+
+def test_frames_step_selects_from_the_joined_stream_as_from_the_whole_recording(
+    halves: tuple[Path, Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    whole, first, second = halves
+    step = ("--set", "frames.step=2")
+    code, _, err = semcli_run(capsys, "build-map", str(whole), "--out", str(tmp_path / "w"), *ARGS, *step, "-q")
+    assert code == 0, err
+    code, _, err = semcli_run(
+        capsys, "build-map", str(first), str(second), "--merge", "--out", str(tmp_path / "m"), *ARGS, *step, "-q"
+    )
+    assert code == 0, err
+    a, b = np.load(tmp_path / "m" / "map.npz"), np.load(tmp_path / "w" / "map.npz")
+    for key in ("height", "variance", "count", "class_evidence"):
+        assert a[key].tobytes() == b[key].tobytes(), key
+    rows = json.loads((tmp_path / "m" / "report.json").read_text())["merged"]["sessions"]
+    assert [r["frames"]["read"] for r in rows] == [2, 1]  # frames 0, 2 of the first part and 4 (its 1) of the second
+
+
+def test_with_a_static_pose_the_pose_source_is_the_map_frame_of_every_session(
+    halves: tuple[Path, Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    whole, first, _ = halves
+    turned = tmp_path / "turned.mcap"
+    split_recording(whole, tmp_path / "unused.mcap", turned, 3, {"import": {"up": "y", "map_from_world": Y_UP}})
+    out = tmp_path / "o"
+    args = ("--merge", "--pose", "static", "--max-frames", "4", "--out", str(out), *ARGS, "-q")
+    code, _, err = semcli_run(capsys, "build-map", str(first), str(turned), *args)
+    assert code == 0, err
+    report = json.loads((out / "report.json").read_text())
+    assert report["inputs"]["map_frame"] is None
+    assert [r["frames"]["read"] for r in report["merged"]["sessions"]] == [3, 1]

@@ -110,8 +110,9 @@ class _Tally:
     notes: notices.Notices
     n: int
     current: int = -1
-    read: list[int] = field(default_factory=list)
-    warnings: list[int] = field(default_factory=list)
+    """The session of the frame the run is at."""
+    read: list[int] = field(init=False)
+    warnings: list[int] = field(init=False)
     processed_by: list[int] = field(default_factory=list)
     """The session of each frame that went through the stages, in order."""
     _mark: int = 0
@@ -137,6 +138,7 @@ class _Tally:
 
 
 def _session_frames(k: int, source: Source, tally: _Tally) -> Iterator[Frame]:
+    """Session ``k``'s checked frames; the warnings raised from its first frame on are counted as its own."""
     tally.begin(k)
     yield from map(FrameChecks(source), source.frames())
 
