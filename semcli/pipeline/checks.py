@@ -80,9 +80,11 @@ def plane_tilt_deg(normal: np.ndarray, camera_up: np.ndarray) -> float:
 class RunChecks:
     """Collects what the checks need frame by frame (:meth:`frame`) and judges the run (:meth:`finish`)."""
 
-    def __init__(self, cfg: BuildMapConfig, session: str) -> None:
+    def __init__(self, cfg: BuildMapConfig, session: str, *, gravity: bool = True) -> None:
         self.cfg = cfg
         self.session = session
+        self.gravity = gravity
+        """False: no gravity evidence is gathered (a merge checks each of its sessions' frames on their own)."""
         self.empty: Counter[str] = Counter()
         self._force = np.zeros(3)
         self._imu_frames = 0
@@ -97,6 +99,8 @@ class RunChecks:
             self.empty[EMPTY_NO_POINTS if valid.size else EMPTY_ALL_ZERO] += 1
             if valid.size and self._empty_median_m is None:
                 self._empty_median_m = float(np.median(valid))
+        if not self.gravity:
+            return
         rotation = np.asarray(pose.rotation, np.float64)
         if frame.imu and self._imu_frames < GRAVITY_FRAMES and self.cfg.pose.source != "imu":
             self._imu_frames += 1
@@ -117,6 +121,13 @@ class RunChecks:
             return "dominant planes", self._plane_tilt
         return None
 
+    def check_gravity(self) -> tuple[str, float] | None:
+        """:meth:`gravity_angle`, with a warning when it exceeds ``checks.gravity_tolerance_deg``."""
+        gravity = self.gravity_angle()
+        if gravity is not None and gravity[1] > self.cfg.checks.gravity_tolerance_deg:
+            self._warn_tilt(*gravity)
+        return gravity
+
     def finish(self, emap: ElevationMap, frames_processed: int, points: int) -> dict[str, Any]:
         """Judge the run: an InputError when no cell received a point, warnings for empty frames, a tilted map
         frame and implausible heights. Returns what report.json records of the checks."""
@@ -130,9 +141,7 @@ class RunChecks:
                 "frames-without-points",
                 f"{self.session}: {sum(self.empty.values())} of {frames_processed} frames gave no point ({causes})",
             )
-        gravity = self.gravity_angle()
-        if gravity is not None and gravity[1] > self.cfg.checks.gravity_tolerance_deg:
-            self._warn_tilt(*gravity)
+        gravity = self.check_gravity()
         lo, hi = self.cfg.checks.height_range
         h = emap.height[observed]
         outside = float(np.mean((h < lo) | (h > hi)))
