@@ -10,6 +10,9 @@ import numpy as np
 
 from semcli.geometry import CameraIntrinsics, RigidTransform
 
+GRAVITY = 9.80665
+"""Standard gravity (m/s²): the specific force an IMU at rest measures."""
+
 
 @dataclass(frozen=True)
 class ImuSample:

@@ -59,12 +59,14 @@ def write_floor_session(
     k: CameraIntrinsics = K,
     info: CameraIntrinsics | None = None,
     imu: bool = False,
+    imu_shock: float = 0.0,
     map_from_world: np.ndarray | None = None,
     tf: bool = True,
 ) -> Path:
     """Write the floor session: depth in metres times ``per_metre`` in ``encoding`` (``depth(i, metres)`` may
     replace frame i's), /tf map -> camera_link with ``map_from_world`` applied (a y-up map: Y_UP); the camera
-    infos say ``info`` (default: the true ``k``)."""
+    infos say ``info`` (default: the true ``k``); ``imu_shock`` (m/s²) is added along the camera's x to the first IMU
+    sample (a knock, or a synthetic path's kink at its start)."""
     world_color = floor.world_body @ BODY_OPTICAL
     map_from_world = np.eye(3) if map_from_world is None else map_from_world
     link = RigidTransform(map_from_world @ floor.world_body, map_from_world @ np.array([0.0, 0.0, floor.height]))
@@ -77,7 +79,8 @@ def write_floor_session(
             ns = T0 + i * PERIOD_NS
             if imu:
                 for j in range(3, -1, -1):  # in time order, the last at the frame's stamp
-                    w.write_imu(ImuSample(ns - j * PERIOD_NS // 4, world_color.T @ [0.0, 0.0, G], np.zeros(3)))
+                    force = world_color.T @ [0.0, 0.0, G] + (imu_shock if i == 0 and j == 3 else 0.0) * np.eye(3)[0]
+                    w.write_imu(ImuSample(ns - j * PERIOD_NS // 4, force, np.zeros(3)))
             if tf:
                 w.write_tf(ns, topics.MAP_FRAME, topics.BASE_FRAME, link)
             w.write_camera_info(topics.COLOR_INFO, ns, topics.COLOR_OPTICAL_FRAME, info)

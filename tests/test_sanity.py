@@ -196,6 +196,15 @@ def test_a_z_up_map_frame_passes(tmp_path: Path, capsys: pytest.CaptureFixture[s
     assert report["checks"]["gravity"]["angle_deg"] == pytest.approx(0.0, abs=1e-3) and report["warnings"] == {}
 
 
+def test_an_imu_shock_does_not_tilt_the_gravity_check(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """One 600 m/s² sample (a knock) among 12 of 1 g: averaged with them it would read 79° off; it is left out."""
+    session = write_floor_session(tmp_path / "s.mcap", imu=True, imu_shock=600.0)
+    out = tmp_path / "out"
+    code, err = _semcli(capsys, "build-map", str(session), *RECORDED, "--out", str(out))
+    assert code == 0 and not [line for line in err if line.startswith("warning")], err
+    assert _complete(out)["checks"]["gravity"]["angle_deg"] == pytest.approx(0.0, abs=1e-3)
+
+
 def test_a_wrong_static_pitch_is_warned_about_from_the_floor_plane(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -3,7 +3,8 @@
 - Frames whose depth gave no height measurement are counted by cause (all-zero depth, or no pixel within the
   cloud depth range); a run in which no cell received a point is an InputError with the cause.
 - Gravity: with IMU samples (and a pose source other than ``imu``, which is gravity by construction), the
-  mean specific force of the first GRAVITY_FRAMES frames rotated into the map frame must point along +z. Without
+  mean specific force of the first GRAVITY_FRAMES frames' samples (shocks outside SHOCK_BAND left out) rotated
+  into the map frame must point along +z. Without
   IMU, the dominant planes of the first frame with enough points are fitted (RANSAC) in the map frame: a plane
   whose normal is near the camera's image-up direction is taken as floor and must be level, any other as floor
   or wall, whichever it is nearer to. The largest deviation over tolerance is a warning with the angle.
@@ -21,7 +22,7 @@ import numpy as np
 from semcli import notices
 from semcli.config import BuildMapConfig
 from semcli.errors import InputError
-from semcli.frame import Frame
+from semcli.frame import GRAVITY, Frame
 from semcli.geometry import RigidTransform
 from semcli.pipeline.grid import ElevationMap
 from semcli.pipeline.height import HeightMeasurements
@@ -30,6 +31,9 @@ EMPTY_ALL_ZERO = "all-zero depth"
 EMPTY_NO_POINTS = "no depth within the cloud range"
 GRAVITY_FRAMES = 30
 """Frames whose IMU samples are averaged for the gravity check (walking accelerations average out)."""
+SHOCK_BAND = (0.5 * GRAVITY, 1.5 * GRAVITY)
+"""Specific-force magnitudes (m/s²) the gravity check averages: a sample outside (a knock, a footfall's shock,
+a synthetic path's kink) would outweigh many good ones, so it is left out."""
 PLANE_MIN_POINTS = 500
 PLANE_SAMPLE = 4000
 PLANE_TOLERANCE_M = 0.02
@@ -104,8 +108,10 @@ class RunChecks:
         rotation = np.asarray(pose.rotation, np.float64)
         if frame.imu and self._imu_frames < GRAVITY_FRAMES and self.cfg.pose.source != "imu":
             self._imu_frames += 1
-            force = np.mean([np.asarray(s.linear_acceleration, np.float64) for s in frame.imu], axis=0)
-            self._force += rotation @ force
+            forces = np.array([s.linear_acceleration for s in frame.imu], np.float64)
+            magnitude = np.linalg.norm(forces, axis=1)
+            usable = forces[(magnitude >= SHOCK_BAND[0]) & (magnitude <= SHOCK_BAND[1])]
+            self._force += rotation @ usable.sum(axis=0)
         if self._plane_tilt is None and len(meas) >= PLANE_MIN_POINTS:
             points = np.column_stack([meas.x, meas.y, meas.height])
             camera_up = rotation @ np.array([0.0, -1.0, 0.0])  # the optical frame's image-up direction

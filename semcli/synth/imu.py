@@ -11,10 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from semcli.frame import ImuSample
+from semcli.frame import GRAVITY, ImuSample
 from semcli.geometry import RigidTransform, rotation_vector
 
-GRAVITY = 9.80665
 RATE_HZ = 200.0
 _H = 1e-3
 
