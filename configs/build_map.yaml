@@ -80,3 +80,7 @@ checks:                     # plausibility checks of a run (semcli/pipeline/chec
   strict: false             # warnings are errors, exit 1 at the first (--strict)
   gravity_tolerance_deg: 10.0  # warn when the map's z is farther than this from the measured up (IMU, else planes)
   height_range: [-3.0, 5.0] # metres; warn when more than 1% of the mapped cells lie outside
+
+outputs:                    # which file holds the map's layers (README, "map.npz or map_tiles.npz")
+  map_file: auto            # auto | dense (map.npz: arrays of the whole box) | tiles (map_tiles.npz: the observed tiles)
+  dense_max_cells: 4194304  # auto: map.npz up to this many cells in the box (~250 MB loaded), map_tiles.npz above

@@ -250,6 +250,18 @@ class ChecksConfig(Strict):
         return self
 
 
+class OutputsConfig(Strict):
+    """Which file holds the map's layers: map.npz (dense arrays of the map's box) or map_tiles.npz (its tiles)."""
+
+    map_file: Literal["auto", "dense", "tiles"] = "auto"
+    """``dense``: map.npz; ``tiles``: map_tiles.npz (semcli/pipeline/maptiles.py); ``auto``: map.npz while the
+    box has at most ``dense_max_cells`` cells, map_tiles.npz above."""
+    dense_max_cells: Annotated[int, Field(ge=1)] = 1 << 22
+    """4.2 M cells (a 41 m square at 2 cm): map.npz then loads into at most ~250 MB (about 60 B per cell of its
+    layers). The sample session's box (0.12 M cells; 0.36 M as a 12 m box) and the 112 m long walk's (2.7 M,
+    a third of it observed) stay below, so they keep map.npz; a building or a sparse survey goes per tile."""
+
+
 class BuildMapConfig(Strict):
     """Everything `semcli build-map` needs besides the session."""
 
@@ -264,6 +276,7 @@ class BuildMapConfig(Strict):
     robot: RobotConfig = RobotConfig()
     inpaint: InpaintConfig = InpaintConfig()
     checks: ChecksConfig = ChecksConfig()
+    outputs: OutputsConfig = OutputsConfig()
 
 
 def read_yaml(path: Path) -> dict[str, Any]:

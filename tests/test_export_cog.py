@@ -1,5 +1,5 @@
 """Exports that scale: the GeoTIFFs are cloud-optimised (tiled, overviews, GDAL's COG layout) and hold the
-layers unchanged; pictures of large maps are drawn from a sampled grid."""
+layers unchanged; pictures of large maps are drawn from a sampled grid and stay bounded."""
 
 from __future__ import annotations
 
@@ -7,12 +7,15 @@ from pathlib import Path
 
 import numpy as np
 import rasterio
+from PIL import Image
 from rasterio.transform import Affine
 
 from semcli.classes import UNOBSERVED, SemanticClass
-from semcli.pipeline.export import write_classes_tif, write_map_tif
+from semcli.pipeline.export import save_png, write_classes_tif, write_map_tif
 from semcli.pipeline.grid import ElevationMap, GridGeometry
 from semcli.pipeline.plots import PICTURE_MAX_CELLS, height_figure, semantic_figure
+from semcli.pipeline.terrain_outputs import traversability_figure
+from semcli.pipeline.traversability import Terrain
 
 ROWS, COLS, RES, ORIGIN = 700, 530, 0.02, (-3.0, 4.5)
 """Not a multiple of the 256-pixel tile in either direction; overviews at 1/2 (350 x 265) and 1/4 (175 x 133)."""
@@ -99,3 +102,33 @@ def test_pictures_of_a_large_map_are_drawn_from_a_sampled_grid() -> None:
     assert semantic_figure(classes, emap.geometry, COLORS, path).axes[0].images[0].get_array().shape[:2] == (1667, 50)
     small = ElevationMap(GridGeometry(40, 30, 0.05, (0.0, 0.0)))
     assert height_figure(small, path[:1]).axes[0].images[0].get_array().shape == (40, 30)
+
+
+def test_pictures_of_a_large_sparse_map_stay_bounded(tmp_path: Path) -> None:
+    """A 600 m long map with two observed patches at its ends: every picture draws at most PICTURE_MAX_CELLS a
+    side (both patches in it) and its PNG stays the size of the figure."""
+    rows, cols = 400, 12000
+    g = GridGeometry(rows, cols, 0.05, (0.0, 0.0))
+    emap = ElevationMap(g)
+    seen = np.zeros((rows, cols), bool)
+    seen[100:200, 50:250] = seen[150:300, 11700:11950] = True
+    emap.height[seen], emap.variance[seen], emap.count[seen] = 0.3, 1e-4, 5
+    classes = np.where(seen, SemanticClass.GROUND, UNOBSERVED).astype(np.uint8)
+    layer = np.where(seen, 0.1, np.nan).astype(np.float32)
+    ground = Terrain(layer, layer, layer, seen, seen)
+    path = np.array([[5.0, 7.5], [590.0, 11.0]])
+    figures = {
+        "height.png": height_figure(emap, path),
+        "semantic.png": semantic_figure(classes, g, COLORS, path),
+        "traversability.png": traversability_figure(ground, classes, seen, g, path),
+    }
+    for name, fig in figures.items():
+        for image in (im for ax in fig.axes for im in ax.images):
+            drawn = np.ma.filled(image.get_array(), np.nan).astype(float)
+            assert max(drawn.shape[:2]) <= PICTURE_MAX_CELLS, name
+            shown = (drawn != 255).any(axis=2) if drawn.ndim == 3 else np.isfinite(drawn) & (drawn != 0)  # 0: code
+            tenth = drawn.shape[1] // 10
+            assert shown[:, :tenth].any() and shown[:, -tenth:].any(), name  # both patches
+        save_png(tmp_path / name, fig)
+        with Image.open(tmp_path / name) as png:
+            assert png.width <= 1400 and png.height <= 1200, (name, png.size)

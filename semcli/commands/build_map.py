@@ -101,8 +101,8 @@ def command(
         console.print(timing_table(built.timing))
         console.print(summary_table(built.report))
     console.print(
-        f"wrote {out}/ (map.tif, classes.tif, traversability.tif, map.npz, map.mcap, navigation.pgm/.yaml, "
-        "pictures, timing.json, report.json)"
+        f"wrote {out}/ (map.tif, classes.tif, traversability.tif, {built.report['map_file']['name']}, map.mcap, "
+        "navigation.pgm/.yaml, pictures, timing.json, report.json)"
     )
 
 

@@ -14,8 +14,9 @@ from semcli.config import REPO_ROOT, BuildMapConfig
 from semcli.frame import Frame
 from semcli.pipeline.checks import RunChecks
 from semcli.pipeline.cloud import SemanticCloud, write_ply
-from semcli.pipeline.export import OUTPUT_FILES, export_outputs
+from semcli.pipeline.export import OUTPUT_FILES, choose_map_file, export_outputs
 from semcli.pipeline.inpaint import inpaint_holes
+from semcli.pipeline.maptiles import TILES_FILE
 from semcli.pipeline.plots import class_palette
 from semcli.pipeline.report import build_report, score
 from semcli.pipeline.run import run_pipeline
@@ -27,7 +28,7 @@ from semcli.session.checks import FrameChecks
 from semcli.session.frames import open_source
 
 SAMPLE_MODEL = REPO_ROOT / "sample_data" / "segmenter.pt"
-OUTPUT_NAMES = (*OUTPUT_FILES, "clouds")
+OUTPUT_NAMES = (*OUTPUT_FILES, TILES_FILE, "clouds")
 """What an output folder of build-map may hold (an existing folder with other files is not replaced)."""
 
 
@@ -108,6 +109,9 @@ def _map_into(
     report = build_report(inputs, cfg, result, classes, accuracy, timing.to_dict())
     report["terrain"] = terrain_summary(ground, inpainting, cfg.map.resolution)
     report |= {"checks": checked, "warnings": notes.summary()}
+    map_file = choose_map_file(cfg.outputs, result.emap.geometry)
+    box_cells = result.emap.geometry.rows * result.emap.geometry.cols
+    report["map_file"] = {"name": map_file, "choice": cfg.outputs.map_file, "box_cells": box_cells}
     export_outputs(
         out,
         result,
@@ -119,5 +123,6 @@ def _map_into(
         terrain=ground,
         inpainting=inpainting,
         ground_truth=gt_grids,
+        map_file=map_file,
     )
     return BuiltMap(report, timing)

@@ -32,9 +32,11 @@ from rasterio.windows import Window
 
 from semcli.atomic import atomic_path, json_safe, write_atomically, write_json
 from semcli.classes import MAP_CLASSES, UNOBSERVED
+from semcli.config import OutputsConfig
 from semcli.pipeline.grid import ElevationMap, GridGeometry, traversable
 from semcli.pipeline.gridmap import write_map_mcap
 from semcli.pipeline.inpaint import Inpainting
+from semcli.pipeline.maptiles import TILES_FILE, write_map_tiles
 from semcli.pipeline.navmap import write_nav_map
 from semcli.pipeline.plots import (
     class_colors,
@@ -203,6 +205,7 @@ def write_npz(path: Path, emap: ElevationMap, layers: dict[str, np.ndarray], met
         np.savez_compressed(f, **arrays)
 
 
+DENSE_FILE = "map.npz"
 OUTPUT_FILES = (
     "map.tif",
     "classes.tif",
@@ -218,6 +221,20 @@ OUTPUT_FILES = (
     "timing.json",
     "report.json",
 )
+"""The files of a run that writes the dense map.npz (one that writes map_tiles.npz has it in map.npz's place)."""
+
+
+def choose_map_file(cfg: OutputsConfig, geometry: GridGeometry) -> str:
+    """The map file a run writes: map.npz or map_tiles.npz, by ``cfg.map_file`` and, for ``auto``, the size of the
+    dense box (``cfg.dense_max_cells``)."""
+    if cfg.map_file == "auto":
+        return DENSE_FILE if geometry.rows * geometry.cols <= cfg.dense_max_cells else TILES_FILE
+    return DENSE_FILE if cfg.map_file == "dense" else TILES_FILE
+
+
+def output_files(map_file: str = DENSE_FILE) -> tuple[str, ...]:
+    """The files of a run that writes ``map_file`` (map.npz or map_tiles.npz)."""
+    return tuple(map_file if name == DENSE_FILE else name for name in OUTPUT_FILES)
 
 
 def export_outputs(
@@ -232,13 +249,15 @@ def export_outputs(
     terrain: Terrain,
     inpainting: Inpainting,
     ground_truth: tuple[np.ndarray, np.ndarray] | None = None,
+    map_file: str = DENSE_FILE,
 ) -> list[Path]:
-    """Write every build-map output into ``out_dir`` (see OUTPUT_FILES); ``terrain`` and ``inpainting`` are the
+    """Write every build-map output into ``out_dir`` (see output_files); ``terrain`` and ``inpainting`` are the
     traversability and inpainted layers; ``ground_truth`` is the GT height and class grids resampled to the map
-    grid, when the session has them. Returns the paths written."""
+    grid, when the session has them; ``map_file`` is map.npz or map_tiles.npz (choose_map_file). Returns the
+    paths written."""
     emap = result.emap
     g = emap.geometry
-    paths = {name: out_dir / name for name in OUTPUT_FILES}
+    paths = {name: out_dir / name for name in output_files(map_file)}
     tags = {"CONFIG": json.dumps(config, default=str), "FRAMES_MAPPED": str(result.frames_mapped)}
     write_map_tif(paths["map.tif"], emap, tags)
     write_classes_tif(paths["classes.tif"], classes, g, class_colors(colors))
@@ -253,11 +272,16 @@ def export_outputs(
         "traversable_geometry": terrain.geometric,
         **{name: extra[name] for name in ("elevation_inpainted", "slope", "step", "roughness")},
         "inpainted": inpainting.inpainted,
-        "trajectory": result.trajectory,
     }
+    scene = {}
     if ground_truth is not None:
-        layers["ground_truth_height"], layers["ground_truth_classes"] = ground_truth
-    write_npz(paths["map.npz"], emap, layers, {"config": config, "report": report})
+        scene["ground_truth_height"], scene["ground_truth_classes"] = ground_truth
+    metadata = {"config": config, "report": report}
+    if map_file == DENSE_FILE:
+        write_npz(paths[DENSE_FILE], emap, {**layers, "trajectory": result.trajectory, **scene}, metadata)
+    else:
+        extras = {"trajectory": result.trajectory}
+        write_map_tiles(paths[TILES_FILE], result.tiles, g, layers, scene=scene, extras=extras, metadata=metadata)
     path_xy = result.trajectory[:, :2]
     save_png(paths["height.png"], height_figure(emap, path_xy))
     save_png(paths["semantic.png"], semantic_figure(classes, g, colors, path_xy))

@@ -67,7 +67,7 @@ def picture_stride(g: GridGeometry, max_cells: int = PICTURE_MAX_CELLS) -> int:
     return max(1, -(-max(g.rows, g.cols) // max_cells))
 
 
-def _picture(layer: np.ndarray, g: GridGeometry) -> tuple[np.ndarray, tuple[float, float, float, float]]:
+def picture_layer(layer: np.ndarray, g: GridGeometry) -> tuple[np.ndarray, tuple[float, float, float, float]]:
     """The layer as drawn (every k-th cell, see picture_stride) and the extent its sampled cells cover."""
     k = picture_stride(g)
     x0, y0 = g.origin_xy
@@ -95,7 +95,7 @@ def _limits(ax: Any, extent: tuple[float, ...], trajectory_xy: np.ndarray, margi
 def height_figure(emap: ElevationMap, trajectory_xy: np.ndarray) -> Figure:
     """The height layer with a colorbar and the camera path."""
     fig, ax = _map_axes("Elevation (red: camera path)")
-    shown, extent = _picture(emap.height, emap.geometry)
+    shown, extent = picture_layer(emap.height, emap.geometry)
     im = ax.imshow(shown, origin="lower", extent=extent, cmap="viridis")
     fig.colorbar(im, ax=ax, label="height [m]", shrink=0.8)
     _path(ax, trajectory_xy, "tab:red")
@@ -107,7 +107,7 @@ def semantic_figure(
     classes: np.ndarray, geometry: GridGeometry, colors: dict[str, str], trajectory_xy: np.ndarray
 ) -> Figure:
     """The class layer (unobserved white) with a legend of the map classes and the camera path."""
-    shown, extent = _picture(classes, geometry)
+    shown, extent = picture_layer(classes, geometry)
     rgb = class_palette(colors, other=(255, 255, 255))[shown]
     fig, ax = _map_axes("Semantic classes")
     ax.imshow(rgb, origin="lower", extent=extent, interpolation="nearest")

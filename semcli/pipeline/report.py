@@ -48,6 +48,11 @@ def summary_table(report: dict[str, Any]) -> Table:
         if n:
             table.add_row(f"dropped: {reason.replace('_', ' ')}", f"{n:,} ({100 * n / pts['read']:.1f}%)")
     table.add_row("observed area", f"{cov['observed_area_m2']:.2f} m² ({cov['observed_cells']} cells)")
+    if mf := report.get("map_file"):
+        how = "dense arrays" if mf["name"] == "map.npz" else "per tile"
+        table.add_row(
+            "map file", f"{mf['name']} ({how}; map box {mf['box_cells']:,} cells, outputs.map_file {mf['choice']})"
+        )
     if report.get("segmenter_pixel_accuracy") is not None:
         table.add_row(
             "segmenter pixel accuracy", f"{100 * report['segmenter_pixel_accuracy']:.2f}% (vs recorded labels)"

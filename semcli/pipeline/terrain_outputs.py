@@ -12,7 +12,7 @@ from matplotlib.patches import Patch
 from semcli.classes import UNOBSERVED
 from semcli.pipeline.grid import GridGeometry
 from semcli.pipeline.inpaint import Inpainting
-from semcli.pipeline.plots import observed_extent
+from semcli.pipeline.plots import observed_extent, picture_layer
 from semcli.pipeline.traversability import Terrain
 
 TERRAIN_BANDS: tuple[tuple[str, str], ...] = (
@@ -64,18 +64,17 @@ def traversability_figure(
 ) -> Figure:
     """Four panels: traversability (why a cell is not), slope, step and roughness, with the camera path."""
     g = geometry
-    x0, y0 = g.origin_xy
-    extent = (x0, x0 + g.cols * g.resolution, y0, y0 + g.rows * g.resolution)
-    code = np.where(terrain.traversable, 1, np.where(class_ok, 2, 3))
-    code[classes == UNOBSERVED] = 0
+    shown_classes, extent = picture_layer(classes, g)  # a large map: every k-th cell, as in the other pictures
+    code = np.where(picture_layer(terrain.traversable, g)[0], 1, np.where(picture_layer(class_ok, g)[0], 2, 3))
+    code[shown_classes == UNOBSERVED] = 0
     x_lo, x_hi, y_lo, y_hi = observed_extent(classes != UNOBSERVED, g)
     fig = Figure(figsize=(13, 11.5), dpi=100, layout="constrained")
     axes = fig.subplots(2, 2)
     panels = (
         ("Traversability", code, ListedColormap(TRAVERSABILITY_COLORS), None, (0, 3)),
-        ("Slope [deg]", np.degrees(terrain.slope), "magma", "deg", (0, 60)),
-        ("Step [m]", terrain.step, "viridis", "m", (0, 0.5)),
-        ("Roughness [m]", terrain.roughness, "cividis", "m", (0, 0.05)),
+        ("Slope [deg]", np.degrees(picture_layer(terrain.slope, g)[0]), "magma", "deg", (0, 60)),
+        ("Step [m]", picture_layer(terrain.step, g)[0], "viridis", "m", (0, 0.5)),
+        ("Roughness [m]", picture_layer(terrain.roughness, g)[0], "cividis", "m", (0, 0.05)),
     )
     for ax, (title, data, cmap, unit, (lo, hi)) in zip(axes.ravel(), panels, strict=True):
         im = ax.imshow(data, origin="lower", extent=extent, cmap=cmap, vmin=lo, vmax=hi, interpolation="nearest")
