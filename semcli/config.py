@@ -258,7 +258,7 @@ class OutputsConfig(Strict):
     box has at most ``dense_max_cells`` cells, map_tiles.npz above."""
     dense_max_cells: Annotated[int, Field(ge=1)] = 1 << 22
     """4.2 M cells (a 41 m square at 2 cm): map.npz then loads into at most ~250 MB (about 60 B per cell of its
-    layers). The sample session's box (0.12 M cells; 0.36 M as a 12 m box) and the 112 m long walk's (2.7 M,
+    layers). The sample session's box (0.1 M cells; 0.36 M as a 12 m box) and the 112 m long walk's (2.7 M,
     a third of it observed) stay below, so they keep map.npz; a building or a sparse survey goes per tile."""
 
 

@@ -98,6 +98,7 @@ def test_a_window_is_the_dense_view_cut_or_padded(written: tuple[TiledMap, dict[
     x_edge, y_edge = CLUSTERS[1][0] + 1.0, CLUSTERS[1][1] - 0.7
     window = loaded.window(x_edge + 0.01, y_edge + 0.01, x_edge + 2.99, y_edge + 1.99)
     assert window[2:] == (40, 60)  # the cells of the rectangle, its corners inside its first and last cells
+    assert loaded.window(40.0, 30.0, 41.0, 30.5) == (600, 800, 10, 20)  # edges on cell borders: no extra cell
     x0, x1, y0, y1 = _extent(loaded.geometry(window))
     assert (x0, y0) == pytest.approx((x_edge, y_edge)) and (x1, y1) == pytest.approx((x_edge + 3.0, y_edge + 2.0))
     beyond = (r0 - 7, c0 - 5, 30, 20)  # the box's lower-left corner, from outside it

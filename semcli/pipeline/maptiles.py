@@ -188,10 +188,10 @@ class MapTiles:
         return GridGeometry(rows, cols, res, (x0 + c0 * res, y0 + r0 * res))
 
     def window(self, x0: float, y0: float, x1: float, y1: float) -> Window:
-        """The cells covering the map-frame rectangle [x0, x1] x [y0, y1] (m)."""
+        """The cells that the map-frame rectangle x0..x1, y0..y1 (m) overlaps."""
         res, (ox, oy) = self.resolution, self.origin_xy
         c0, r0 = int(np.floor((x0 - ox) / res)), int(np.floor((y0 - oy) / res))
-        c1, r1 = int(np.floor((x1 - ox) / res)) + 1, int(np.floor((y1 - oy) / res)) + 1
+        c1, r1 = int(np.ceil((x1 - ox) / res)), int(np.ceil((y1 - oy) / res))
         return r0, c0, max(r1 - r0, 0), max(c1 - c0, 0)
 
     def dense(self, window: Window | None = None, names: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
