@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rich.console import Console
 from source_fixtures import semcli_exit
 from synth_sessions import small_session
 
@@ -22,6 +23,7 @@ from semcli.pipeline.fusion import fuse
 from semcli.pipeline.grid import GridGeometry, traversable
 from semcli.pipeline.height import HeightMeasurements
 from semcli.pipeline.maptiles import TILES_FILE, load_map_tiles, write_map_tiles
+from semcli.pipeline.report import summary_table
 from semcli.pipeline.tiles import TiledMap
 
 RES = 0.05
@@ -229,6 +231,10 @@ def test_build_map_writes_the_tile_file_above_the_limit(tmp_path: Path) -> None:
     report = json.loads((tiled / "report.json").read_text())
     assert report["map_file"]["name"] == TILES_FILE and report["map_file"]["choice"] == "auto"
     assert TILES_FILE in report["outputs"] and DENSE_FILE not in report["outputs"]
+    console = Console(record=True, width=200)
+    console.print(summary_table(report))
+    text = console.export_text()
+    assert "│ map file " in text and "map_tiles.npz (per tile; map box" in text
     assert json.loads((dense / "report.json").read_text())["map_file"]["name"] == DENSE_FILE
     loaded = load_map_tiles(tiled / TILES_FILE)
     layers = loaded.dense()

@@ -273,7 +273,7 @@ def export_outputs(
         **{name: extra[name] for name in ("elevation_inpainted", "slope", "step", "roughness")},
         "inpainted": inpainting.inpainted,
     }
-    scene = {}
+    scene: dict[str, np.ndarray] = {}
     if ground_truth is not None:
         scene["ground_truth_height"], scene["ground_truth_classes"] = ground_truth
     metadata = {"config": config, "report": report}
