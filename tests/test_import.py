@@ -5,6 +5,7 @@ recording written by rosbags alone holds."""
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Iterable
 from fractions import Fraction
 from pathlib import Path
@@ -39,7 +40,8 @@ def write_sdk_recording(path: Path, script: Iterable[ScriptItem], *, compressed:
 def playback(path: Path) -> tuple[dict[str, Any], list[Any], list[tuple[str, float, np.ndarray]]]:
     """Intrinsics by stream, the depth->color extrinsics and all video frames, read by librealsense itself."""
     dev = rs.context().load_device(str(path))
-    dev.as_playback().set_real_time(False)
+    player = dev.as_playback()
+    player.set_real_time(False)
     sensors = list(dev.query_sensors())
     profiles = {p.stream_type().name: p for s in sensors for p in s.get_stream_profiles()}
     intrinsics = {
@@ -51,10 +53,15 @@ def playback(path: Path) -> tuple[dict[str, Any], list[Any], list[tuple[str, flo
         s.open(s.get_stream_profiles())
         s.start(queue)
     frames = []
-    while (got := queue.try_wait_for_frame(1000))[0]:
-        f = got[1]
-        if f.is_video_frame():
+    deadline = time.monotonic() + 60.0  # read until the player has stopped and the queue is empty, not a pause
+    while time.monotonic() < deadline:
+        got, f = queue.try_wait_for_frame(100)
+        if got and f.is_video_frame():
             frames.append((f.get_profile().stream_type().name, f.get_timestamp(), np.asanyarray(f.get_data()).copy()))
+        elif not got and player.current_status() == rs.playback_status.stopped:
+            break
+    else:
+        raise AssertionError(f"{path}: librealsense's playback did not stop within 60 s")
     for s in sensors:
         s.stop()
         s.close()
