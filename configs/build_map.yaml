@@ -49,6 +49,7 @@ fusion:                     # semcli/pipeline/fusion.py documents the model
   registration_max_variance: 2.5e-4  # m², map cells at most this uncertain support the registration
   registration_min_cells: 100  # support cells a frame needs to be registered
   registration_bound: 4.0   # a fitted offset beyond this many σ of the pose and map errors is not corrected
+  gauge_refit: true         # with registration: move the map to the mean of all frames' planes refitted at the end
   visibility_rays: 1000     # rays per frame traced to clear cells they see through (0 = off)
   visibility_margin: 0.05   # m a ray must pass below a cell (beyond gate·σh) to see through it
   class_dominance: 0.8      # a cell's class is the dominant one above this share of its evidence, else obstacle

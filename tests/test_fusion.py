@@ -11,7 +11,7 @@ from map_scenes import DenseView, StepScene, assert_exact_step_map, numpy_clear_
 from semcli.classes import UNOBSERVED, SemanticClass
 from semcli.config import FusionConfig, SensorConfig
 from semcli.pipeline.cloud import semantic_cloud
-from semcli.pipeline.fusion import fuse
+from semcli.pipeline.fusion import add_map_offset_variance, fuse, refit_map_offset
 from semcli.pipeline.grid import GridGeometry
 from semcli.pipeline.height import HeightMeasurements, compute_heights
 from semcli.pipeline.workspace import Workspace
@@ -259,6 +259,55 @@ def test_registration_splits_a_frame_offset_with_the_map_by_their_pose_variances
             half = prior / 2
             var = half[0, 0] + half[1, 1] * dx**2 + half[2, 2] * dy**2 + 1e-6 / 4
             np.testing.assert_allclose(emap.variance[only_second], (0.01 * var / (0.01 + var))[only_second], rtol=1e-3)
+
+
+def test_gauge_refit_moves_the_map_to_the_mean_of_all_frames_planes() -> None:
+    """40 exact frames of a flat floor (z = 0) from one sensor position, each raised by its own plane (a pose
+    error): the first 6 share a large one, c, the other 34 are drawn from the prior and average to zero. The
+    registration lets the first frames set the map's plane (near c); the refit moves it to the mean of all 40
+    planes, 6c/40 (one sensor and equal weights: the information-weighted mean is the plain one), and the map's
+    offset variance becomes that of a mean of 40 frames, Σ_e/40, at each cell.
+
+    Tolerance: the refit moves the map by a plane, so it keeps the map's departure d from a plane before it (the
+    cells' Kalman gains differ with the pose variance at the cell): the error left is d less its plane fit, at most
+    2·max|d| (float32 heights add ~1e-9 m)."""
+    geo = GridGeometry(rows=40, cols=60, resolution=0.05, origin_xy=(0.0, -1.0))
+    sensor = np.array([-0.5, 0.2, 1.0])
+    prior = np.diag([1e-4, 1.2e-5, 1.2e-5])  # 1 cm, 0.2°
+    common = np.array([0.012, 0.004, -0.003])  # (dz, a, b) about the sensor: 1.2σ, 1.2σ, 0.9σ
+    later = np.random.default_rng(3).multivariate_normal(np.zeros(3), prior / 4, 34)
+    planes = np.vstack([np.tile(common, (6, 1)), later - later.mean(axis=0)])
+    xs, ys = geo.cell_centres()
+    gx, gy = (g.ravel().astype(np.float32) for g in np.meshgrid(xs, ys))
+    x, y = np.repeat(gx, 4), np.repeat(gy, 4)
+    dx, dy = (d.ravel() for d in np.meshgrid(xs - sensor[0], ys - sensor[1]))  # of each cell, row-major
+    design = np.c_[np.ones(dx.size), dx, dy]
+    mean = design @ planes.mean(axis=0)  # the mean plane at each cell (6c/40: 1.8 mm at the sensor)
+    errors = {}
+    for refit in (True, False):
+        emap, ws = DenseView(geo), Workspace()
+        params = FusionConfig(registration=True, gauge_refit=refit)
+        for theta in planes:
+            h = theta[0] + theta[1] * (x - sensor[0]) + theta[2] * (y - sensor[1])
+            n = len(x)
+            meas = HeightMeasurements(
+                x, y, h.astype(np.float32), np.full(n, 1e-6, np.float32), np.ones(n, np.uint8), sensor, prior
+            )
+            fuse(emap.tiles, meas, params, ws)
+        before = emap.height.ravel().astype(np.float64)
+        departure = before - design @ np.linalg.lstsq(design, before, rcond=None)[0]
+        assert np.abs(departure).max() < 2e-4
+        refit_map_offset(emap.tiles, params, ws)
+        variance = emap.variance.ravel().astype(np.float64)
+        add_map_offset_variance(emap.tiles, params, ws)
+        errors[refit] = np.abs(emap.height.ravel() - mean).max()
+        if refit:
+            assert errors[refit] <= 2 * np.abs(departure).max() + 1e-8
+            added = emap.variance.ravel() - variance
+            np.testing.assert_allclose(
+                added, prior[0, 0] / 40 + (prior[1, 1] * dx**2 + prior[2, 2] * dy**2) / 40, rtol=1e-3
+            )
+    assert errors[False] > 50 * errors[True]  # without the refit the map stays near the first frames' plane
 
 
 def test_params_are_validated() -> None:

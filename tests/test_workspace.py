@@ -27,6 +27,15 @@ def test_array_reuses_grows_and_fills_only_new_buffers() -> None:
     assert d.dtype == np.float32 and ws.nbytes == d.nbytes
 
 
+def test_records_keep_their_rows_as_they_grow() -> None:
+    ws = Workspace()
+    for rows in range(1, 10):
+        rec = ws.records("r", rows, (3,), np.int64)
+        rec[rows - 1] = rows  # the newest row; the earlier ones must still hold theirs
+        np.testing.assert_array_equal(rec, np.repeat(np.arange(1, rows + 1)[:, None], 3, axis=1))
+    assert ws.nbytes == 16 * 3 * 8  # doubled 1 -> 2 -> 4 -> 8 -> 16 rows
+
+
 def test_frames_through_one_workspace_map_the_step_exactly_with_constant_memory() -> None:
     scenes = [
         StepScene(camera_height=1.0, pitch=0.6, step_x=2.0, step_height=0.15),

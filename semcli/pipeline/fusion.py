@@ -84,13 +84,19 @@ from semcli.pipeline.kernels import (
     POLICY_KEEP_HIGHER,
     accumulate_cells,
     clear_seen_through,
+    refit_planes,
     register_frame,
+    sample_frame,
     update_cells,
 )
 from semcli.pipeline.tiles import TiledMap
 from semcli.pipeline.workspace import Workspace
 
 _POLICIES = {"inflate": POLICY_INFLATE, "keep_higher": POLICY_KEEP_HIGHER}
+GAUGE_SAMPLES = 512
+"""Touched cells per registered frame kept for refit_map_offset (every k-th, spread over the view): its three
+parameters need no more, and each frame costs 6,236 bytes (12 per sample, sensor xy, Σ_e and the count), so the
+2,108-frame walk keeps 13 MB (26 MB at most while the store doubles)."""
 
 
 def fuse(emap: TiledMap, meas: HeightMeasurements, params: FusionConfig, workspace: Workspace | None = None) -> int:
@@ -147,6 +153,8 @@ def fuse(emap: TiledMap, meas: HeightMeasurements, params: FusionConfig, workspa
             params.registration_bound, ws.array("fusion.map_offset", (3, 3), np.float64, fill=0.0),
             ws.array("fusion.registration", (4, capacity), np.float64), plane, plane_cov,
         )  # fmt: skip
+        if params.gauge_refit and np.trace(prior) > 0.0:
+            _keep_samples(ws, touched, cells, sums, params, sensor, prior)
     return update_cells(  # every point that reached a cell cast one class vote there
         touched,
         slot,
@@ -173,6 +181,84 @@ def fuse(emap: TiledMap, meas: HeightMeasurements, params: FusionConfig, workspa
     )
 
 
+def _keep_samples(
+    ws: Workspace,
+    touched: int,
+    cells: np.ndarray,
+    sums: np.ndarray,
+    params: FusionConfig,
+    sensor: np.ndarray,
+    prior: np.ndarray,
+) -> None:
+    """Append the frame's samples for refit_map_offset to ``ws``'s records: at most GAUGE_SAMPLES touched cells
+    with the frame's uncorrected p̃ and 1/W there, and its sensor xy and plane prior Σ_e."""
+    count = ws.array("fusion.gauge.frames", (1,), np.int64, fill=0)
+    i = int(count[0])
+    count[0] = rows = i + 1
+    store = _samples(ws, rows)
+    store[3][i] = sample_frame(
+        touched, cells, sums, params.upper_min_points, params.upper_min_share, store[0][i], store[1][i], store[2][i]
+    )
+    store[4][i, :2], store[4][i, 2:] = sensor[:2], prior.ravel()
+
+
+def _samples(ws: Workspace, rows: int) -> tuple[np.ndarray, ...]:
+    """The records of the first ``rows`` registered frames: cells, p̃, 1/W (rows, GAUGE_SAMPLES), kept (rows,) and
+    sensor xy + Σ_e (rows, 11)."""
+    return (
+        ws.records("fusion.gauge.cells", rows, (GAUGE_SAMPLES,), np.int32),
+        ws.records("fusion.gauge.meas", rows, (GAUGE_SAMPLES,), np.float32),
+        ws.records("fusion.gauge.inv_w", rows, (GAUGE_SAMPLES,), np.float32),
+        ws.records("fusion.gauge.kept", rows, (), np.int32),
+        ws.records("fusion.gauge.frame", rows, (11,), np.float64),
+    )
+
+
+def _cell_xy(emap: TiledMap) -> tuple[np.ndarray, np.ndarray]:
+    """x (n, 1, t) and y (n, t, 1) of the allocated tiles' cell centres from the map origin (broadcast to the
+    (n, t, t) layers)."""
+    t, n, res = emap.tile, emap.n_tiles, emap.resolution
+    centre = (np.arange(t) + 0.5) * res  # of a tile's cells, from its corner
+    x = emap.tiles[:n, 1, None, None] * (t * res) + centre[None, None, :]
+    y = emap.tiles[:n, 0, None, None] * (t * res) + centre[None, :, None]
+    return x, y
+
+
+def refit_map_offset(emap: TiledMap, params: FusionConfig, workspace: Workspace) -> np.ndarray | None:
+    """Move the map, once after its last frame, from the plane its first frames set to the information-weighted
+    mean of all its frames' pose errors; returns that move (dz, a, b about the map origin), None when not done.
+
+    Why: each registered frame is corrected toward the map as it is when the frame comes and then fused as if
+    independent, so the map's offset plane b is set by its first few frames' errors, not averaged over all. What:
+    frame i's measurements are p̃ = h + e_i + sensor noise (e_i its pose error plane, E[e_i] = 0 and Cov Σ_e under
+    the pose prior), the final map ĥ = h + b + cell noise, so the plane θ_i fitted to p̃ − ĥ over its kept samples
+    (the registration's support rule and robust fit, kernels.refit_planes) is θ_i = Tᵢ(e_i − b) + n_i, Cov(n_i) =
+    R_i (Tᵢ: a plane about the map origin seen about frame i's sensor). The generalised least-squares estimate of b
+    from all θ_i, weights W_i = (Σ_e + R_i)⁻¹, is b̂ = −(Σ TᵢᵀW_iTᵢ)⁻¹ Σ TᵢᵀW_iθ_i; adding −b̂ to every height
+    leaves the map on b − b̂ = (Σ TᵢᵀW_iTᵢ)⁻¹ Σ TᵢᵀW_iTᵢe_i (+ the fits' errors), the information-weighted mean of
+    the frames' true errors, whose covariance is (Σ TᵢᵀW_iTᵢ)⁻¹: that information replaces the workspace's map
+    offset, so add_map_offset_variance (called next) adds its variance. Nothing without ``gauge_refit`` or frames."""
+    frames = int(workspace.array("fusion.gauge.frames", (1,), np.int64, fill=0)[0])
+    if not (params.registration and params.gauge_refit) or frames == 0:
+        return None
+    cells, meas, inv_w, kept, frame = _samples(workspace, frames)
+    info, vector = np.zeros((3, 3)), np.zeros(3)
+    grid = np.array([*emap.origin_xy, emap.resolution], np.float64)
+    used = refit_planes(
+        cells, meas, inv_w, kept, frame, emap.flat("height"), emap.flat("variance"), grid, emap.tiles, emap.shift,
+        params.mahalanobis_threshold, params.registration_max_variance, params.registration_min_cells,
+        params.registration_bound, workspace.array("fusion.registration", (4, GAUGE_SAMPLES), np.float64), info,
+        vector,
+    )  # fmt: skip
+    if used == 0:
+        return None
+    move = np.linalg.solve(info, vector)  # −b̂
+    x, y = _cell_xy(emap)
+    emap.height[: emap.n_tiles] += (move[0] + move[1] * x + move[2] * y).astype(np.float32)
+    workspace.array("fusion.map_offset", (3, 3), np.float64, fill=0.0)[:] = info
+    return move
+
+
 def add_map_offset_variance(emap: TiledMap, params: FusionConfig, workspace: Workspace) -> None:
     """Add the variance of the map's own offset plane (the pose errors of the frames it rests on, fusion.py) to
     every cell's σh², once after the last frame (clamped to ``max_variance``): the frames' corrections share it,
@@ -181,10 +267,7 @@ def add_map_offset_variance(emap: TiledMap, params: FusionConfig, workspace: Wor
     if params.registration is False or info[0, 0] == 0.0:
         return
     cov = np.linalg.inv(info)
-    t, n, res = emap.tile, emap.n_tiles, emap.resolution
-    centre = (np.arange(t) + 0.5) * res  # of a tile's cells, from its corner
-    x = emap.tiles[:n, 1, None, None] * (t * res) + centre[None, None, :]  # from the map origin, (n, 1, t)
-    y = emap.tiles[:n, 0, None, None] * (t * res) + centre[None, :, None]  # (n, t, 1)
+    x, y = _cell_xy(emap)
     spread = cov[0, 0] + 2 * (cov[0, 1] * x + cov[0, 2] * y + cov[1, 2] * x * y) + cov[1, 1] * x**2 + cov[2, 2] * y**2
-    variance = emap.variance[:n]
+    variance = emap.variance[: emap.n_tiles]
     variance[:] = np.minimum(variance + spread.astype(np.float32), np.float32(params.max_variance))

@@ -525,7 +525,7 @@ def _fit(
     plane: np.ndarray,
     plane_cov: np.ndarray,
 ) -> int:
-    """register_frame's robust weighted least-squares fit (into ``plane``, its covariance into ``plane_cov``);
+    """register_frame's support and its robust fit (_solve_plane: ``plane``, its covariance ``plane_cov``);
     returns the support, 0 when too small or not spanning a plane."""
     x0, y0, res = sensor[0] - grid[0], sensor[1] - grid[1], grid[2]
     g2 = gate * gate
@@ -545,6 +545,14 @@ def _fit(
         n += 1
     if n < max(min_cells, 4):
         return 0
+    return _solve_plane(scratch, n, plane, plane_cov)
+
+
+@njit(**_JIT)
+def _solve_plane(scratch: np.ndarray, n: int, plane: np.ndarray, plane_cov: np.ndarray) -> int:
+    """Robust weighted least-squares plane (dz, a, b) of the support ``scratch[:, :n]`` (dx, dy, residual,
+    √weight) into ``plane``, its covariance into ``plane_cov``: weighted LS, then Huber IRLS passes (normal
+    equations from a few sums); returns n, 0 when the support does not span a plane."""
     normal, inv_normal = np.empty((3, 3)), np.empty((3, 3))
     t0 = t1 = t2 = chi = 0.0
     for it in range(REGISTRATION_ITERATIONS):
@@ -577,6 +585,95 @@ def _fit(
     plane[0], plane[1], plane[2] = t0, t1, t2
     plane_cov[:, :] = inv_normal * (chi / (n - 3))  # the fit's covariance, scaled by its residual variance
     return n
+
+
+@njit(**_JIT)
+def sample_frame(
+    touched: int,
+    cells: np.ndarray,
+    sums: np.ndarray,
+    upper_min_points: int,
+    upper_min_share: float,
+    out_cells: np.ndarray,
+    out_meas: np.ndarray,
+    out_inv_w: np.ndarray,
+) -> int:
+    """Keep every k-th touched cell (k = ⌈touched / capacity⌉, spread over the view like the registration's
+    support) with the frame's uncorrected measurement p̃ and its 1/W there (_frame_measurement); returns how many."""
+    step = max(1, -(-touched // out_cells.shape[0]))
+    n = 0
+    for k in range(0, touched, step):
+        meas, inv_w, _ = _frame_measurement(sums, k, upper_min_points, upper_min_share)
+        out_cells[n], out_meas[n], out_inv_w[n] = cells[k], meas, inv_w
+        n += 1
+    return n
+
+
+@njit(**_JIT)
+def refit_planes(
+    cells: np.ndarray,
+    meas: np.ndarray,
+    inv_w: np.ndarray,
+    kept: np.ndarray,
+    frames: np.ndarray,
+    height: np.ndarray,
+    variance: np.ndarray,
+    grid: np.ndarray,
+    tiles: np.ndarray,
+    tile_shift: int,
+    gate: float,
+    max_variance: float,
+    min_cells: int,
+    bound: float,
+    scratch: np.ndarray,
+    info: np.ndarray,
+    vector: np.ndarray,
+) -> int:
+    """Fit each kept frame's plane θ_i to its samples' p̃ − ĥ against the final map (the registration's support
+    rule and fit, _solve_plane) and sum Tᵢᵀ(Σ_e + R_i)⁻¹Tᵢ into ``info`` and Tᵢᵀ(Σ_e + R_i)⁻¹θ_i into ``vector``
+    (Tᵢ moves a plane about the grid origin to frame i's sensor); returns how many frames were counted.
+
+    Frame i's samples are ``cells[i, :kept[i]]`` (flat cells), ``meas`` and ``inv_w``; ``frames[i]`` is its
+    sensor xy then its prior Σ_e (9 values). A frame with too little support, or a θ beyond ``bound`` σ of
+    Σ_e + R, is left out. ``scratch`` (4, ≥ samples per frame)."""
+    g2 = gate * gate
+    res = grid[2]
+    prior, spread, inv = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
+    plane, fit_cov = np.empty(3), np.empty((3, 3))
+    shift = np.eye(3)  # T: θ_local = T·β for a plane β about the grid origin
+    used = 0
+    for i in range(kept.shape[0]):
+        x0, y0 = frames[i, 0] - grid[0], frames[i, 1] - grid[1]
+        for a in range(3):
+            for b in range(3):
+                prior[a, b] = frames[i, 2 + 3 * a + b]
+        n = 0
+        for j in range(kept[i]):
+            c = cells[i, j]
+            hvar = float(variance[c])
+            if not hvar <= max_variance:  # also a cell cleared since (nan)
+                continue
+            dx, dy = _cell_offset(c, tiles, tile_shift, x0, y0, res)
+            r = float(meas[i, j]) - float(height[c])
+            v = float(inv_w[i, j]) + hvar
+            if r * r > g2 * (v + _plane_variance(prior, dx, dy)):
+                continue
+            scratch[0, n], scratch[1, n], scratch[2, n], scratch[3, n] = dx, dy, r, 1.0 / math.sqrt(v)
+            n += 1
+        if n < max(min_cells, 4) or _solve_plane(scratch, n, plane, fit_cov) == 0:
+            continue
+        spread[:, :] = prior + fit_cov
+        ok = True
+        for a in range(3):
+            ok &= abs(plane[a]) <= bound * math.sqrt(spread[a, a])
+        if not ok:
+            continue
+        _inverse3(spread, inv)
+        shift[0, 1], shift[0, 2] = x0, y0
+        info += shift.T @ inv @ shift
+        vector += shift.T @ (inv @ plane)
+        used += 1
+    return used
 
 
 @njit(**_JIT)

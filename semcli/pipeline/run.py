@@ -36,7 +36,7 @@ from semcli.errors import InputError
 from semcli.frame import Frame
 from semcli.geometry import RigidTransform
 from semcli.pipeline.cloud import SemanticCloud, semantic_cloud
-from semcli.pipeline.fusion import add_map_offset_variance, fuse
+from semcli.pipeline.fusion import add_map_offset_variance, fuse, refit_map_offset
 from semcli.pipeline.grid import ElevationMap, GridGeometry
 from semcli.pipeline.height import HeightMeasurements, compute_heights
 from semcli.pipeline.pose import gravity_pose, static_pose
@@ -324,6 +324,7 @@ def run_pipeline(
         hint = " (use --pose static or --pose imu)" if SKIP_NO_POSE in skipped else ""
         hint += " (use --segmenter model --model CKPT)" if SKIP_NO_LABELS in skipped else ""
         raise InputError(f"{session}: none of its {read} frames could be mapped ({', '.join(skipped)}){hint}")
+    refit_map_offset(emap, fusion, workspace)
     add_map_offset_variance(emap, fusion, workspace)
     return RunResult(
         tiles=emap,

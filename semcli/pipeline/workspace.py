@@ -33,6 +33,17 @@ class Workspace:
             self._buffers[name] = buf
         return buf[:size].reshape(shape)
 
+    def records(self, name: str, rows: int, row_shape: tuple[int, ...], dtype: DTypeLike) -> np.ndarray:
+        """The first ``rows`` rows of the buffer ``name`` of ``row_shape`` rows, kept across growth (its capacity
+        doubles, the rows held are copied): for records that accumulate over a run's frames."""
+        buf = self._buffers.get(name)
+        if buf is None or buf.shape[1:] != row_shape or buf.dtype != dtype:
+            buf = np.empty((max(rows, 1), *row_shape), dtype)
+        elif buf.shape[0] < rows:
+            buf = np.concatenate([buf, np.empty((max(rows, 2 * buf.shape[0]) - buf.shape[0], *row_shape), dtype)])
+        self._buffers[name] = buf
+        return buf[:rows]
+
     @property
     def nbytes(self) -> int:
         """Total size of the buffers held."""
