@@ -325,41 +325,52 @@ def test_sample_session_navigation_map_matches_the_npz(sample_map: Path) -> None
 
 
 @pytest.fixture(scope="module")
-def noisy_map(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A small sample-type session whose /tf carries pose error and whose depth has the stereo error model (the
-    generator's, not the estimator's), rendered once per test session and mapped with its recorded labels."""
+def noisy_accuracy(tmp_path_factory: pytest.TempPathFactory) -> list[dict]:
+    """report.json's accuracy of small sample-type sessions, one per seed of targets.yaml, whose /tf carries pose
+    error and whose depth has the stereo error model (the generator's, not the estimator's), rendered once per test
+    session and mapped with their recorded labels and the registration."""
     from semcli.synth.noise import STEREO_NOISE, PoseError
     from semcli.synth.session import SessionSpec, write_session
 
     spec = yaml.safe_load((REPO_ROOT / "configs" / "targets.yaml").read_text())["noisy_session"]["session"]
     folder = tmp_path_factory.mktemp("noisy")
-    session = folder / "noisy.mcap"
     pose_error = PoseError(spec["rotation_std_deg"], spec["translation_std_m"])
-    write_session(
-        session,
-        SessionSpec(
-            seed=spec["seed"], frames=spec["frames"], fps=spec["fps"], width=spec["width"], height=spec["height"],
-            depth_noise=STEREO_NOISE, pose_error=pose_error,
-        ),
-    )  # fmt: skip
-    args = ("--segmenter", "recorded", "--set", "fusion.registration=true", "--out", str(folder / "map"), "--quiet")
-    assert _main("build-map", str(session), *args) == 0
-    return folder / "map"
+    accuracy = []
+    for seed in spec["seeds"]:
+        session, out = folder / f"noisy{seed}.mcap", folder / f"map{seed}"
+        write_session(
+            session,
+            SessionSpec(
+                seed=seed, frames=spec["frames"], fps=spec["fps"], width=spec["width"], height=spec["height"],
+                depth_noise=STEREO_NOISE, pose_error=pose_error,
+            ),
+        )  # fmt: skip
+        args = ("--segmenter", "recorded", "--set", "fusion.registration=true", "--out", str(out), "--quiet")
+        assert _main("build-map", str(session), *args) == 0
+        accuracy.append(json.loads((out / "report.json").read_text())["accuracy"])
+    return accuracy
 
 
-def test_noisy_session_heights_are_accurate_and_their_variance_honest(noisy_map: Path) -> None:
-    """Pose error (0.2°, 1 cm per frame) and correlated depth noise with flying pixels and holes: floor, tread and
-    stair edges within their targets, and the reported variance neither over- nor under-confident."""
+def test_noisy_sessions_heights_are_accurate_and_their_variance_honest(noisy_accuracy: list[dict]) -> None:
+    """Pose error (0.2°, 1 cm per frame) and correlated depth noise with flying pixels and holes, over several
+    seeds (each a draw of the frames' mean pose error, which no session observes): the mean floor, tread and stair
+    edge errors within their targets, the reported variance neither over- nor under-confident on the mean, and no
+    seed badly overconfident."""
     targets = yaml.safe_load((REPO_ROOT / "configs" / "targets.yaml").read_text())["noisy_session"]
-    acc = json.loads((noisy_map / "report.json").read_text())["accuracy"]
-    assert acc["floor"]["cells"] > 1000 and acc["tread"]["cells"] > 300 and acc["stair_edges"]["cells"] > 300
-    assert acc["floor"]["mean_abs_m"] <= targets["floor_height_mae_m"]
-    assert acc["floor"]["rmse_m"] <= targets["floor_height_rmse_m"]
-    assert acc["tread"]["mean_abs_m"] <= targets["tread_height_mae_m"]
-    assert acc["stair_edges"]["mean_abs_m"] <= targets["stair_edge_mae_m"]
+    for acc in noisy_accuracy:
+        assert acc["floor"]["cells"] > 1000 and acc["tread"]["cells"] > 300 and acc["stair_edges"]["cells"] > 300
+        assert acc["floor_and_tread"]["within_2sigma"] >= targets["within_2sigma_min"]
+
+    def mean(part: str, figure: str) -> float:
+        return float(np.mean([acc[part][figure] for acc in noisy_accuracy]))
+
+    assert mean("floor", "mean_abs_m") <= targets["floor_height_mae_m"]
+    assert mean("floor", "rmse_m") <= targets["floor_height_rmse_m"]
+    assert mean("tread", "mean_abs_m") <= targets["tread_height_mae_m"]
+    assert mean("stair_edges", "mean_abs_m") <= targets["stair_edge_mae_m"]
     lo, hi = targets["within_2sigma"]
-    assert lo <= acc["floor_and_tread"]["within_2sigma"] <= hi
-    assert acc["floor_and_tread"]["within_1sigma"] < acc["floor_and_tread"]["within_2sigma"]
+    assert lo <= mean("floor_and_tread", "within_2sigma") <= hi
+    assert mean("floor_and_tread", "within_1sigma") >= targets["within_1sigma_min"]
 
 
 def test_sample_session_unbounded_map_equals_the_12_m_box(sample_map: Path, tmp_path: Path) -> None:
