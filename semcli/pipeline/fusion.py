@@ -40,7 +40,13 @@ update the plane is measured and removed:
   posterior Σ_e − K·Σ_e evaluated at each cell. The map's first frame has nothing to register against (it sets
   the map's offset, P = Σ_e); with P ≪ Σ_e later frames are aligned to the map almost fully. A θ beyond
   ``registration_bound`` σ of Σ_e + P + R (a wrong fit, or a pose jump) is not corrected.
-- The frames' corrections share the map's offset b, so fusing them does not shrink its variance: once after the
+- Each frame is corrected toward the map as it is when the frame comes, then fused as if independent, so b is set
+  by the map's first few frames (on the noisy test sessions its first 5-8), not averaged over all of them. Gauge
+  refit (``gauge_refit``, refit_map_offset): each registered frame keeps a sample of its cells (GAUGE_SAMPLES,
+  with its uncorrected p̃); after the last frame every frame's plane is refitted against the final map and the
+  map moved by their information-weighted mean, so it rests on the mean of all its frames' errors — the part that
+  nothing in the data observes, with covariance P.
+- The frames' corrections share the map's offset, so fusing them does not shrink its variance: once after the
   last frame (add_map_offset_variance) P's variance at each cell is added to σh².
 
 The frame's measurement (p̃ less the frame's correction at the cell, σp²) is fused with the cell in one 1D Kalman
