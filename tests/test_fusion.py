@@ -11,7 +11,7 @@ from map_scenes import DenseView, StepScene, assert_exact_step_map, numpy_clear_
 from semcli.classes import UNOBSERVED, SemanticClass
 from semcli.config import FusionConfig, SensorConfig
 from semcli.pipeline.cloud import semantic_cloud
-from semcli.pipeline.fusion import add_map_offset_variance, fuse, refit_map_offset
+from semcli.pipeline.fusion import GAUGE_SAMPLES, add_map_offset_variance, fuse, refit_map_offset
 from semcli.pipeline.grid import GridGeometry
 from semcli.pipeline.height import HeightMeasurements, compute_heights
 from semcli.pipeline.workspace import Workspace
@@ -283,7 +283,7 @@ def test_gauge_refit_moves_the_map_to_the_mean_of_all_frames_planes() -> None:
     dx, dy = (d.ravel() for d in np.meshgrid(xs - sensor[0], ys - sensor[1]))  # of each cell, row-major
     design = np.c_[np.ones(dx.size), dx, dy]
     mean = design @ planes.mean(axis=0)  # the mean plane at each cell (6c/40: 1.8 mm at the sensor)
-    errors = {}
+    errors, memory = {}, {}
     for refit in (True, False):
         emap, ws = DenseView(geo), Workspace()
         params = FusionConfig(registration=True, gauge_refit=refit)
@@ -294,6 +294,7 @@ def test_gauge_refit_moves_the_map_to_the_mean_of_all_frames_planes() -> None:
                 x, y, h.astype(np.float32), np.full(n, 1e-6, np.float32), np.ones(n, np.uint8), sensor, prior
             )
             fuse(emap.tiles, meas, params, ws)
+        memory[refit] = ws.nbytes
         before = emap.height.ravel().astype(np.float64)
         departure = before - design @ np.linalg.lstsq(design, before, rcond=None)[0]
         assert np.abs(departure).max() < 2e-4
@@ -308,6 +309,8 @@ def test_gauge_refit_moves_the_map_to_the_mean_of_all_frames_planes() -> None:
                 added, prior[0, 0] / 40 + (prior[1, 1] * dx**2 + prior[2, 2] * dy**2) / 40, rtol=1e-3
             )
     assert errors[False] > 50 * errors[True]  # without the refit the map stays near the first frames' plane
+    per_frame = 12 * GAUGE_SAMPLES + 4 + 11 * 8  # GAUGE_SAMPLES' docstring: the samples, their count, sensor and Σ_e
+    assert 40 * per_frame <= memory[True] - memory[False] <= 2 * 40 * per_frame  # the records double as they grow
 
 
 def test_params_are_validated() -> None:
