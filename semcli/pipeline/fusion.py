@@ -236,14 +236,15 @@ def refit_map_offset(emap: TiledMap, params: FusionConfig, workspace: Workspace)
 
     Why: each registered frame is corrected toward the map as it is when the frame comes and then fused as if
     independent, so the map's offset plane b is set by its first few frames' errors, not averaged over all. What:
-    frame i's measurements are p̃ = h + e_i + sensor noise (e_i its pose error plane, E[e_i] = 0 and Cov Σ_e under
-    the pose prior), the final map ĥ = h + b + cell noise, so the plane θ_i fitted to p̃ − ĥ over its kept samples
-    (the registration's support rule and robust fit, kernels.refit_planes) is θ_i = Tᵢ(e_i − b) + n_i, Cov(n_i) =
-    R_i (Tᵢ: a plane about the map origin seen about frame i's sensor). The generalised least-squares estimate of b
-    from all θ_i, weights W_i = (Σ_e + R_i)⁻¹, is b̂ = −(Σ TᵢᵀW_iTᵢ)⁻¹ Σ TᵢᵀW_iθ_i; adding −b̂ to every height
-    leaves the map on b − b̂ = (Σ TᵢᵀW_iTᵢ)⁻¹ Σ TᵢᵀW_iTᵢe_i (+ the fits' errors), the information-weighted mean of
-    the frames' true errors, whose covariance is (Σ TᵢᵀW_iTᵢ)⁻¹: that information replaces the workspace's map
-    offset, so add_map_offset_variance (called next) adds its variance. Nothing without ``gauge_refit`` or frames."""
+    frame i's measurements are p̃ = h + e_i + sensor noise (e_i its pose error plane, E[e_i] = 0, Cov(Tᵢe_i) = Σ_e,
+    the pose prior about its sensor), the final map ĥ = h + b + cell noise, so the plane θ_i fitted to p̃ − ĥ over
+    its kept samples (the registration's support rule and robust fit, kernels.refit_planes) is θ_i = Tᵢ(e_i − b) +
+    n_i, Cov(n_i) = R_i (Tᵢ: a plane about the map origin seen about frame i's sensor). The generalised least-
+    squares estimate of b from all θ_i, weights W_i = (Σ_e + R_i)⁻¹, is b̂ = −(Σ TᵢᵀW_iTᵢ)⁻¹ Σ TᵢᵀW_iθ_i; adding −b̂
+    to every height leaves the map on b − b̂ = (Σ TᵢᵀW_iTᵢ)⁻¹ Σ TᵢᵀW_iTᵢe_i (+ the fits' errors), the information-
+    weighted mean of the frames' true errors, whose covariance is (Σ TᵢᵀW_iTᵢ)⁻¹: that information replaces the
+    workspace's map offset, so add_map_offset_variance (called next) adds its variance. Nothing without
+    ``gauge_refit`` or frames."""
     frames = int(workspace.array("fusion.gauge.frames", (1,), np.int64, fill=0)[0])
     if not (params.registration and params.gauge_refit) or frames == 0:
         return None

@@ -1,14 +1,14 @@
 """numba kernels for the per-point loops of the map stages (cloud, height, fusion).
 
-Compiled in nopython mode with ``cache=True`` (once per machine) and without fastmath, so results follow
-IEEE arithmetic; ``error_model="numpy"`` only drops Python's division-by-zero check (x/0 gives inf/nan as
-in NumPy), which is what lets LLVM vectorise the loops. Points are passed as separate x/y/z rows (structure
-of arrays) in float32; the height kernel is one SIMD loop that reads each point once and writes x, y, height
-and variance; the cloud pass compacts valid pixels and the fusion pass scatters runs of points into cells
-(scalar), registers the frame against the map (one pass over the touched cells, then a few over the cells that
-support the fit) and updates the cells. The wrappers in cloud.py / height.py / fusion.py own the API and the
-reusable output arrays (workspace.py); these functions only do arithmetic on arrays they are given, so they
-allocate nothing.
+Compiled in nopython mode with ``cache=True`` (once per machine) and without fastmath, so results follow IEEE
+arithmetic; ``error_model="numpy"`` only drops Python's division-by-zero check (x/0 gives inf/nan as in NumPy),
+which is what lets LLVM vectorise the loops. Points are passed as separate x/y/z rows (structure of arrays) in
+float32; the height kernel is one SIMD loop that reads each point once and writes x, y, height and variance; the
+cloud pass compacts valid pixels and the fusion pass scatters runs of points into cells (scalar), registers the
+frame against the map (one pass over the touched cells, then a few over the cells that support the fit), samples its
+cells for the gauge refit after the last frame (refit_planes) and updates the cells. The wrappers in cloud.py /
+height.py / fusion.py own the API and the reusable output arrays (workspace.py); these functions only do arithmetic
+on arrays they are given, so they allocate nothing.
 """
 
 from __future__ import annotations
