@@ -155,7 +155,7 @@ class FusionConfig(Strict):
     """Register each frame's heights against the map before fusing them (fusion.py): the pose's z, roll and pitch
     error, fitted as a plane over the cells the map already knows, is removed from the frame. Off by default: it
     pays for poses with independent per-frame error (noisy session, seed 0: floor MAE 4.2 -> 2.3 mm) but its own
-    small fit errors add up as drift over long sessions with good poses (the 2,108-frame walk: floor 1.3 -> 6.7 mm)."""
+    small fit errors add up as drift over long sessions with good poses (the 2,108-frame walk: floor 1.3 -> 4.8 mm)."""
     registration_max_variance: Positive = 2.5e-4
     """Map cells whose σh² (m²) is at most this support the registration ((1.6 cm)²: a cell seen once with the
     default pose error qualifies, a gated or re-initialised one does not)."""
