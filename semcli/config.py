@@ -154,8 +154,8 @@ class FusionConfig(Strict):
     registration: bool = False
     """Register each frame's heights against the map before fusing them (fusion.py): the pose's z, roll and pitch
     error, fitted as a plane over the cells the map already knows, is removed from the frame. Off by default: it
-    pays for poses with independent per-frame error (noisy session: floor MAE 4.2 -> 2.5 mm) but its own small
-    fit errors add up as drift over long sessions with good poses (the 2,108-frame walk: floor 1.3 -> 6.7 mm)."""
+    pays for poses with independent per-frame error (noisy session, seed 0: floor MAE 4.2 -> 2.3 mm) but its own
+    small fit errors add up as drift over long sessions with good poses (the 2,108-frame walk: floor 1.3 -> 4.8 mm)."""
     registration_max_variance: Positive = 2.5e-4
     """Map cells whose σh² (m²) is at most this support the registration ((1.6 cm)²: a cell seen once with the
     default pose error qualifies, a gated or re-initialised one does not)."""
@@ -163,6 +163,10 @@ class FusionConfig(Strict):
     """Support cells a frame needs to be registered (fewer: fused as it is)."""
     registration_bound: Positive = 4.0
     """A fitted offset beyond this many σ of what the pose and map errors explain is not corrected."""
+    gauge_refit: bool = True
+    """With ``registration``: after the last frame, refit every frame's plane against the final map and move the
+    map by the information-weighted mean of those planes (fusion.refit_map_offset), so that it rests on the mean of
+    all its frames' pose errors instead of on its first frames' (noisy sessions, seeds 0-9: floor MAE 5.6 -> 2.6 mm)."""
     visibility_rays: Annotated[int, Field(ge=0)] = 1000
     """Rays per frame traced to clear cells seen through (0 = no visibility clean-up)."""
     visibility_margin: NonNegative = 0.05
