@@ -22,8 +22,6 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
-from conftest import REPORT_LINES
-
 MARKS = (0.1, 0.5, 1.0)
 TILE_SIZES = (16, 32, 64, 128)
 WIDTH, HEIGHT = 160, 90
@@ -174,6 +172,8 @@ def measure(session: Path) -> list[str]:
 
 
 def test_bench_long_walk(benchmark, tmp_path: Path) -> None:
+    from conftest import REPORT_LINES  # benchmarks/conftest.py under pytest (a spawned worker needs no report)
+
     given = os.environ.get("SEMCLI_WALK_SESSION")
     session = Path(given) if given else render_walk(tmp_path)
     lines = benchmark.pedantic(measure, args=(session,), rounds=1, iterations=1)
