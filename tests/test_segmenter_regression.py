@@ -1,30 +1,53 @@
-"""Users' regression run for the shipped segmenter: `semcli eval` on the sample data set must not fall below the
-mAP recorded in configs/targets.yaml (the figures come from that same command; a retrained checkpoint updates both)."""
+"""Users' regression run for the shipped segmenter (issue 8): the quality bars of configs/targets.yaml `segmenter`,
+measured on a test set regenerated from a seed whose scenes were never in training (enough images that a bar is
+stable) and on the sample session's map, which `make demo` builds with this checkpoint."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import pytest
 import yaml
+from source_fixtures import semcli_exit
 
-from semcli.cli import main
 from semcli.config import REPO_ROOT
 
 TARGETS = yaml.safe_load((REPO_ROOT / "configs" / "targets.yaml").read_text())["segmenter"]
+CHECKPOINT = str(REPO_ROOT / TARGETS["checkpoint"])
 
 
-def test_shipped_checkpoint_keeps_its_recorded_map(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    out = tmp_path / "eval"
-    argv = ["semcli", "eval", "--model", str(REPO_ROOT / TARGETS["checkpoint"]), "--data"]
-    argv += [str(REPO_ROOT / TARGETS["data"]), "--split", TARGETS["split"], "--out", str(out), "--threads", "1"]
-    monkeypatch.setattr("sys.argv", argv)
-    with pytest.raises(SystemExit) as exit_info:
-        main()
-    assert exit_info.value.code in (0, None)
-    metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["images"] == 4
-    assert metrics["mask"]["map"] >= TARGETS["mask_map"]
-    assert metrics["mask"]["ap50"] >= TARGETS["mask_ap50"]
-    assert metrics["box"]["map"] >= TARGETS["box_map"]
+@pytest.fixture(scope="module")
+def unseen_scenes(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """metrics.json of `semcli eval` on the regenerated test set (`semcli synth --dataset`, wide domain)."""
+    spec = TARGETS["test_set"]
+    folder = tmp_path_factory.mktemp("unseen")
+    data, out = folder / "data", folder / "eval"
+    split = f"0,0,{spec['images']}"
+    assert semcli_exit("synth", "--dataset", str(data), "--seed", str(spec["seed"]), "--split", split) == 0
+    assert semcli_exit("eval", "--model", CHECKPOINT, "--data", str(data), "--split", "test", "--out", str(out)) == 0
+    return json.loads((out / "metrics.json").read_text())
+
+
+def test_the_shipped_segmenter_keeps_its_quality_on_unseen_scenes(unseen_scenes: dict[str, Any]) -> None:
+    bars = TARGETS["unseen_scenes"]
+    assert unseen_scenes["images"] == TARGETS["test_set"]["images"]
+    semantic = unseen_scenes["semantic"]
+    assert semantic["pixel_accuracy"] >= bars["pixel_accuracy"]
+    assert semantic["iou"]["ground"] >= bars["ground_iou"]
+    assert unseen_scenes["mask"]["map"] >= bars["mask_map"]
+    assert unseen_scenes["box"]["map"] >= bars["box_map"]
+
+
+def test_the_demo_map_made_with_the_shipped_segmenter_finds_the_floor(tmp_path: Path) -> None:
+    """`make demo`'s run: build-map on the sample session with the default (model) segmenter, scored against the
+    session's ground-truth class grid."""
+    out = tmp_path / "demo"
+    assert semcli_exit("build-map", "--model", CHECKPOINT, "--out", str(out)) == 0
+    report = json.loads((out / "report.json").read_text())
+    bars = TARGETS["demo_map"]
+    assert report["config"]["segmenter"]["kind"] == "model"
+    assert report["accuracy"]["semantic_accuracy"] >= bars["semantic_cell_accuracy"]
+    assert report["accuracy"]["iou"]["ground"] >= bars["ground_iou"]
+    assert report["segmenter_pixel_accuracy"] >= bars["segmenter_pixel_accuracy"]

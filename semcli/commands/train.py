@@ -40,6 +40,12 @@ RESUME = typer.Option(
 )
 REPEAT = typer.Option(1, "--repeat", min=1, help="Passes over the train split per epoch (tiny data sets).")
 AUGMENT = typer.Option(True, "--augment/--no-augment", help="SSD-style augmentation of training images.")
+STOP_AFTER = typer.Option(
+    None,
+    "--stop-after",
+    min=1,
+    help="Stop after this epoch while the schedule still runs to --epochs (split a run, or replay a recorded one).",
+)
 EXPORT = typer.Option(None, "--export", help="After training, write best.pt's weights (no optimizer state) here.")
 DRY_RUN = typer.Option(
     False, "--dry-run", help="Print parameter count, FLOPs and the data-set check (every image decoded), then stop."
@@ -54,7 +60,7 @@ def _split(text: str | None) -> list[str]:
     return [s.strip() for s in (text or "").split(",") if s.strip()]
 
 
-def _run(values: dict, *, resume: bool, dry_run: bool, export: Path | None) -> None:
+def _run(values: dict, *, resume: bool, dry_run: bool, export: Path | None, stop_after: int | None) -> None:
     """Validate the options into a TrainConfig and train (or only report the model's size)."""
     # torch loads here, not at import, so `semcli --help` and the other commands start fast.
     from semcli.segmentation.checkpoint import export_weights
@@ -82,7 +88,7 @@ def _run(values: dict, *, resume: bool, dry_run: bool, export: Path | None) -> N
     if dry_run:
         trainer.check_data(decode=True)
         return
-    trainer.fit()
+    trainer.fit(stop_after=stop_after)
     console.print(f"checkpoints: {config.out / 'best.pt'} (best on validation), {config.out / 'last.pt'}")
     if export is not None:
         slim = export_weights(config.out / "best.pt", export)
@@ -112,15 +118,16 @@ def train_command(
     repeat: int = REPEAT,
     augment: bool = AUGMENT,
     resume: bool = RESUME,
+    stop_after: int = STOP_AFTER,
     export: Path = EXPORT,
     dry_run: bool = DRY_RUN,
 ) -> None:
     """Train the YOLACT segmenter on a COCO-format data set (e.g. COCO 2017 pretraining, or the synthetic set)."""
     values = dict(locals())
-    for key in ("resume", "dry_run", "export", "model_config"):
+    for key in ("resume", "dry_run", "export", "model_config", "stop_after"):
         values.pop(key)
     values.update(model_name=model_config, classes=_split(classes) or None, lr_steps=[int(s) for s in _split(lr_steps)])
-    _run(values, resume=resume, dry_run=dry_run, export=export)
+    _run(values, resume=resume, dry_run=dry_run, export=export, stop_after=stop_after)
 
 
 def finetune_command(
@@ -145,13 +152,14 @@ def finetune_command(
     repeat: int = REPEAT,
     augment: bool = AUGMENT,
     resume: bool = RESUME,
+    stop_after: int = STOP_AFTER,
     export: Path = EXPORT,
     dry_run: bool = DRY_RUN,
 ) -> None:
     """Finetune a checkpoint on a new class list: shared classes (e.g. person) keep their head weights, the others
     start fresh; trains on the train split and keeps the best epoch on val as best.pt."""
     values = dict(locals())
-    for key in ("resume", "dry_run", "export"):
+    for key in ("resume", "dry_run", "export", "stop_after"):
         values.pop(key)
     values.update(classes=_split(classes) or None, lr_steps=[int(s) for s in _split(lr_steps)])
-    _run(values, resume=resume, dry_run=dry_run, export=export)
+    _run(values, resume=resume, dry_run=dry_run, export=export, stop_after=stop_after)

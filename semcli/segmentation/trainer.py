@@ -478,12 +478,14 @@ class Trainer:
             return val["mask_map"] + 1e-3 * val["mask_ap50"]
         return -record["losses"]["total"]
 
-    def fit(self) -> list[dict[str, Any]]:
-        """Train until config.epochs (or early stopping); returns the per-epoch history."""
+    def fit(self, stop_after: int | None = None) -> list[dict[str, Any]]:
+        """Train until config.epochs, early stopping or epoch ``stop_after`` (the schedule still spans
+        config.epochs, so a resumed run goes on as if never stopped); returns the per-epoch history."""
         out = self.config.out
         if self.dist.main:
             self.prepare_output()
-        while self.epoch < self.config.epochs:
+        last = self.config.epochs if stop_after is None else min(stop_after, self.config.epochs)
+        while self.epoch < last:
             start, cpu_start = time.perf_counter(), time.process_time()
             losses = self.train_epoch()
             train_cpu = time.process_time() - cpu_start
