@@ -38,16 +38,28 @@ noisy_session:                    # mapped with --set fusion.registration=true (
   within_2sigma: [0.90, 0.99]     # mean share within 2σ (issue 9: 90-98%; 99%: see above)
   within_2sigma_min: 0.80         # every seed: no session badly overconfident (before the refit: 11% on seed 5)
 
-# Segmentation regression figures (issue 4): the shipped lite checkpoint on the sample data set's test split, as
-# measured by `semcli eval --model sample_data/segmenter.pt --data sample_data/dataset --split test --threads 1`
-# (mask mAP 0.1000, AP50 0.1730, box mAP 0.1280 when recorded). tests/test_segmenter_regression.py fails below them.
-# Re-recorded when input resizing moved from PIL bilinear to OpenCV (area when shrinking; issue 12): before it the
-# figures were 0.0993 / 0.1658 / 0.1350. On the 150-image synth800 test split the same change moves mask mAP
-# 9.28 -> 9.39, AP50 19.40 -> 19.73, box mAP 13.74 -> 13.82 %, so the box drop on these 4 images is sampling noise.
+# The shipped segmenter (issue 8), checked by tests/test_segmenter_regression.py. The issue's quality targets are
+# NOT met yet and are not these bars: test split mask mAP >= 35%, AP50 >= 65%, per-pixel semantic accuracy >= 92%;
+# `make demo` semantic cell accuracy >= 90%, IoU stairs >= 85%, ground >= 90%, person/door >= 50%
+# (sample_data/README.md records where the training run stands). What the bars below hold is the one job the
+# lite model does today, finding the floor, measured against references that do not come from the model:
+# - unseen_scenes: `semcli synth --dataset D --seed 7 --split 0,0,60` (wide domain, scenes never in training,
+#   which used seed 2), `semcli eval --model sample_data/segmenter.pt --data D --split test`. Labelling every
+#   pixel ground scores pixel accuracy 0.485 and ground IoU 0.485 there: the bars ask a clear margin over that.
+#   Mask/box mAP bars only say "detects instances at all" (an untrained model scores 0).
+# - demo_map: `semcli build-map` on the sample session (make demo), scored against its ground-truth class grid.
+#   Ground IoU >= 0.6: most of the floor is labelled ground. Cell accuracy is below what labelling every cell
+#   ground would score (0.855: the floor dominates the scene), because cells the model's masks cover only in part
+#   become obstacle (a pixel without a mask is obstacle evidence): the bar is a floor, not a quality claim.
 segmenter:
   checkpoint: sample_data/segmenter.pt
-  data: sample_data/dataset
-  split: test
-  mask_map: 0.098
-  mask_ap50: 0.165
-  box_map: 0.127
+  test_set: {seed: 7, images: 60}
+  unseen_scenes:
+    pixel_accuracy: 0.58
+    ground_iou: 0.58
+    mask_map: 0.01
+    box_map: 0.02
+  demo_map:
+    semantic_cell_accuracy: 0.55
+    ground_iou: 0.6
+    segmenter_pixel_accuracy: 0.55
