@@ -52,6 +52,7 @@ fusion:                     # semcli/pipeline/fusion.py documents the model
   gauge_refit: true         # with registration: move the map to the mean of all frames' planes refitted at the end
   visibility_rays: 1000     # rays per frame traced to clear cells they see through (0 = off)
   visibility_margin: 0.05   # m a ray must pass below a cell (beyond gate·σh) to see through it
+  dynamic_classes: [person] # classes that move: class evidence only, no height (the terrain shows what they hid)
   class_dominance: 0.8      # a cell's class is the dominant one above this share of its evidence, else obstacle
   class_decay: 0.9          # decay of a cell's class evidence per observed frame, so a person who walked away fades
 

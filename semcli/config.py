@@ -16,6 +16,7 @@ from typing import Annotated, Any, Literal, TypeVar
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from semcli.classes import SEGMENTATION_CLASSES
 from semcli.errors import InputError
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -172,10 +173,21 @@ class FusionConfig(Strict):
     visibility_margin: NonNegative = 0.05
     """How far (m) beyond gate·σh a ray must pass below a cell's height to count as seeing through it (pose and
     depth errors of the ray itself)."""
+    dynamic_classes: tuple[str, ...] = ("person",)
+    """Classes of things that move (fusion.py): their points add class evidence but no height, variance, count or
+    registration support, so a person's cells stay holes of the terrain (inpainted) instead of bumps in it."""
     class_dominance: Annotated[float, Field(gt=0, le=1)] = 0.8
     """Share of the evidence a class must exceed to be the cell's class (else obstacle)."""
     class_decay: Annotated[float, Field(gt=0, le=1)] = 0.9
     """Factor on a cell's class evidence per frame in which the cell is observed (1 = plain counts)."""
+
+    @field_validator("dynamic_classes")
+    @classmethod
+    def _known_classes(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        unknown = [name for name in v if name not in SEGMENTATION_CLASSES]
+        if unknown:
+            raise ValueError(f"unknown class {unknown[0]!r} (the classes are {', '.join(SEGMENTATION_CLASSES)})")
+        return v
 
     @model_validator(mode="after")
     def _clamps(self) -> FusionConfig:

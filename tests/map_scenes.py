@@ -262,9 +262,10 @@ def numpy_fuse(
     pose: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> None:
     """The "inflate" fusion of fusion.py without ray tracing, in place: the per-frame height clusters are built
-    one rank of points per cell at a time (vectorised over the cells), the frame is registered against the map
-    (``pose``: sensor xyz, its plane covariance and the map's offset information, which is updated), then one
-    update per cell."""
+    one rank of points per cell at a time (vectorised over the cells) from the points of classes not in
+    ``dynamic_classes``, the frame is registered against the map (``pose``: sensor xyz, its plane covariance and
+    the map's offset information, which is updated), then one update per cell (its class votes from all points,
+    its height only from the clusters)."""
     x, y, h, var, labels = meas
     height, variance, count, evidence = layers
     rows, cols = height.shape
@@ -274,6 +275,8 @@ def numpy_fuse(
     cell = row[ok] * cols + col[ok]
     w = (np.float32(1.0) / var[ok].astype(np.float32)).astype(np.float64)
     hh = h[ok].astype(np.float64)
+    lab = np.where(labels[ok] < NUM_CLASSES, labels[ok], 0)
+    static = ~np.isin(lab, [SemanticClass[name.upper()] for name in params.dynamic_classes])
     cells, inverse = np.unique(cell, return_inverse=True)
     order = np.argsort(inverse, kind="stable")
     first = np.searchsorted(inverse[order], np.arange(len(cells)))
@@ -285,6 +288,7 @@ def numpy_fuse(
     bounds = np.searchsorted(rank[by_rank], np.arange(int(rank.max()) + 2))
     for r in range(int(rank.max()) + 1):
         i = by_rank[bounds[r] : bounds[r + 1]]
+        i = i[static[i]]
         k = inverse[i]
         wi, hi = w[i], hh[i]
         point = np.stack([wi, wi * hi, np.ones_like(wi)], axis=1)
@@ -306,7 +310,8 @@ def numpy_fuse(
         up[:, 2] >= low[:, 2]
     )
     chosen = np.where(take_up[:, None], up, low)
-    meas_h, inv_w, used = chosen[:, 1] / chosen[:, 0], 1.0 / chosen[:, 0], chosen[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):  # a cell with only dynamic points: no measurement (nan)
+        meas_h, inv_w, used = chosen[:, 1] / chosen[:, 0], 1.0 / chosen[:, 0], chosen[:, 2]
     sensor = np.zeros(3) if pose is None else pose[0]
     design = np.stack(
         [
@@ -323,9 +328,11 @@ def numpy_fuse(
     meas_h = meas_h - design @ plane
     meas_v = inv_w + np.einsum("ni,ij,nj->n", design, plane_cov, design)
     npts = np.bincount(inverse)
-    lab = np.where(labels[ok] < NUM_CLASSES, labels[ok], 0)
     votes = np.bincount(inverse * NUM_CLASSES + lab, minlength=len(cells) * NUM_CLASSES).reshape(-1, NUM_CLASSES)
     hf, vf, cf, ef = height.reshape(-1), variance.reshape(-1), count.reshape(-1), evidence.reshape(-1, NUM_CLASSES)
+    ef[cells] = params.class_decay * ef[cells] + votes / npts[:, None]
+    has = used > 0  # the height update: cells with a measurement (not only dynamic points)
+    cells, meas_h, meas_v, used = cells[has], meas_h[has], meas_v[has], used[has]
     max_var = np.float32(params.max_variance)  # the layer holds the float32 max
     prior, pvar = hf[cells].astype(np.float64), vf[cells].astype(np.float64)
     new = np.isnan(prior)
@@ -339,4 +346,3 @@ def numpy_fuse(
     hf[cells] = np.where(accept, upd_h, hf[cells])
     vf[cells] = np.where(accept, upd_v, np.minimum(pvar + params.multi_height_noise, max_var))
     cf[cells] += np.where(accept, used, 0).astype(cf.dtype)
-    ef[cells] = params.class_decay * ef[cells] + votes / npts[:, None]

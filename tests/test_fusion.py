@@ -9,11 +9,12 @@ import pytest
 from map_scenes import DenseView, StepScene, assert_exact_step_map, numpy_clear_seen_through, numpy_fuse
 
 from semcli.classes import UNOBSERVED, SemanticClass
-from semcli.config import FusionConfig, SensorConfig
+from semcli.config import FusionConfig, InpaintConfig, SensorConfig
 from semcli.pipeline.cloud import semantic_cloud
 from semcli.pipeline.fusion import GAUGE_SAMPLES, add_map_offset_variance, fuse, refit_map_offset
 from semcli.pipeline.grid import GridGeometry
 from semcli.pipeline.height import HeightMeasurements, compute_heights
+from semcli.pipeline.inpaint import inpaint_holes
 from semcli.pipeline.workspace import Workspace
 
 NO_CLAMP = FusionConfig(min_variance=1e-12, max_variance=1.0, mahalanobis_threshold=math.inf)
@@ -113,7 +114,7 @@ def test_dominance_rule_through_fusion() -> None:
 
 
 def test_person_then_floor_decays_to_ground() -> None:
-    params = FusionConfig()
+    params = FusionConfig(dynamic_classes=())  # the person's heights are fused too, so the height follows below
     lam, dom = params.class_decay, params.class_dominance
     emap = _one_cell()
     for _ in range(50):
@@ -128,6 +129,56 @@ def test_person_then_floor_decays_to_ground() -> None:
         seen.append(int(emap.classes(dom)[0, 0]))
     assert seen[-1] == SemanticClass.GROUND and SemanticClass.GROUND not in seen[:-1]
     assert emap.height[0, 0] == pytest.approx(0.0, abs=1e-6)  # the height followed the floor as well
+
+
+def _person_walks_by(params: FusionConfig) -> tuple[DenseView, np.ndarray, list[int]]:
+    """A flat floor (z = 0, 1 mm noise) seen from a sensor at x = -0.5 m, 1 m up, in 7 frames; in frame 3 a person
+    block 0.17 m high stands at x 0.6-0.8 m, y 0.4-0.6 m, whose first half (the hole) the floor frames before never
+    saw and no frame after sees again (they see x < 0.5 m only, so no ray reaches it). Returns the map, its variance
+    after frame 2 and the points each frame reached a cell with."""
+    geo = GridGeometry(rows=20, cols=24, resolution=0.05, origin_xy=(0.0, 0.0))
+    emap, ws, rng = DenseView(geo), Workspace(), np.random.default_rng(5)
+    sensor, g, p = np.array([-0.5, 0.5, 1.0]), SemanticClass.GROUND, SemanticClass.PERSON
+    reached, before = [], np.empty(0)
+    for frame in range(7):
+        x, y = rng.uniform(0.0, 1.2 if frame < 4 else 0.5, 6000), rng.uniform(0.0, 1.0, 6000)
+        block = (x >= 0.6) & (x < 0.8) & (y >= 0.4) & (y < 0.6)
+        hole = block & (x < 0.7)
+        keep = ~hole if frame < 3 else ~block | (frame == 3)
+        x, y, block = x[keep], y[keep], block[keep]
+        person = block & (frame == 3)
+        h = np.where(person, 0.17, 0.0) + rng.normal(0.0, 0.001, len(x))
+        labels = np.where(person, p, g).astype(np.uint8)
+        meas = HeightMeasurements(
+            x.astype(np.float32), y.astype(np.float32), h.astype(np.float32), np.full(len(x), 1e-6, np.float32),
+            labels, sensor,
+        )  # fmt: skip
+        reached.append(fuse(emap.tiles, meas, params, ws))
+        if frame == 2:
+            before = emap.variance.copy()
+    return emap, before, reached
+
+
+def test_a_person_leaves_no_height_where_they_stood_but_their_class() -> None:
+    """Without dynamic classes the cells only the person was seen in keep the block's 0.17 m for good; with person
+    dynamic they hold no height (a hole that inpainting fills with the floor), the cells seen before keep the floor
+    unchanged (not gated and inflated), and the class evidence of all of them says person."""
+    hole, seen = np.s_[8:12, 12:14], np.s_[8:12, 14:16]  # rows (y) and cols (x) of the block's two halves
+    static, _, _ = _person_walks_by(FusionConfig(dynamic_classes=()))
+    assert static.height[hole] == pytest.approx(0.17, abs=0.003)
+    assert static.count[hole].min() > 0
+    emap, before, reached = _person_walks_by(FusionConfig())
+    assert FusionConfig().dynamic_classes == ("person",)
+    assert np.isnan(emap.height[hole]).all() and np.isnan(emap.variance[hole]).all()
+    assert (emap.count[hole] == 0).all()
+    assert (emap.classes(0.8)[hole] == SemanticClass.PERSON).all()
+    filled = inpaint_holes(emap.height, 0.05, InpaintConfig())
+    assert filled.inpainted[hole].all() and np.abs(filled.elevation[hole]).max() < 0.003
+    assert np.abs(emap.height[seen]).max() < 0.003
+    np.testing.assert_array_equal(emap.variance[seen], before[seen])  # no update, no inflation by the gate
+    assert (static.variance[seen] > before[seen]).all()  # the gate inflated them without dynamic classes
+    assert (emap.class_evidence[seen][..., SemanticClass.PERSON] == 1.0).all()  # one person frame, not decayed yet
+    assert reached[3] == 6000  # every point of frame 3 reached a cell (the person's cast their class votes)
 
 
 def _scene_map(scene: StepScene, shuffle: bool = False) -> DenseView:
@@ -179,12 +230,15 @@ def test_noisy_floor_errors_match_the_fused_variance() -> None:
     assert abs(z.mean()) < 0.2 and abs(z.std() - 1.0) < 0.1
 
 
-@pytest.mark.parametrize("resolution", [0.1, 0.05])  # 0.05: more cells than the registration samples
-def test_kernel_matches_numpy_reference_over_frames(resolution: float) -> None:
-    """Registration against the map, two surfaces in the cells of a step, a gated frame and rays through a raised
-    block."""
+@pytest.mark.parametrize(
+    ("resolution", "dynamic"),
+    [(0.1, ()), (0.05, ("person", "door"))],  # 0.05: more cells than the registration samples, some only dynamic
+)
+def test_kernel_matches_numpy_reference_over_frames(resolution: float, dynamic: tuple[str, ...]) -> None:
+    """Registration against the map, two surfaces in the cells of a step, a gated frame, rays through a raised
+    block and points of dynamic classes (class votes only)."""
     rng = np.random.default_rng(11)
-    params = FusionConfig(visibility_rays=400, registration=True)
+    params = FusionConfig(visibility_rays=400, registration=True, dynamic_classes=dynamic)
     geo = GridGeometry(
         rows=round(3 / resolution), cols=round(4 / resolution), resolution=resolution, origin_xy=(-2.0, -1.5)
     )
@@ -219,6 +273,8 @@ def test_kernel_matches_numpy_reference_over_frames(resolution: float) -> None:
     xs, ys = geo.cell_centres()
     block_cells = emap.height[np.abs(ys) < 0.5][:, (xs > -1.9) & (xs < -1.1)]
     assert np.isnan(block_cells).all()  # not measured again: cleared by the rays that passed below their top
+    votes_only = np.isnan(emap.height) & (emap.class_evidence.sum(axis=2) > 0)  # cells only dynamic points reached
+    assert votes_only.any() == bool(dynamic)
     np.testing.assert_allclose(emap.height, ref[0], rtol=1e-5, atol=1e-6, equal_nan=True)
     np.testing.assert_allclose(emap.variance, ref[1], rtol=1e-4, equal_nan=True)
     np.testing.assert_array_equal(emap.count, ref[2])

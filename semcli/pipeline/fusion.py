@@ -21,6 +21,18 @@ A frame's points in one cell (its measurement of the cell):
   error is one and the same for all of them, so it does not average out: it is the plane's value at the cell,
   whose variance s(cell) (taken at the cell's centre; it changes by a few per cent over a 2 cm cell) is added
   once per frame: σp² = 1/W + s(cell).
+- Dynamic classes (``dynamic_classes``, person by default): points of a class that moves cast their class votes
+  like all others (Semantics, below) but join no height cluster, so they reach neither the Kalman update (height,
+  variance, count) nor the registration's support or the gauge refit's samples; a cell that only such points
+  touched in a frame gets its evidence and no height update. Why: this is a map of the terrain, and a person
+  stands on it for a moment. A foot in a cell that no later frame sees again stayed as a bump (the gate needs a
+  later measurement, the visibility clean-up a ray passing below it): on the noisy test session, seed 0, the 20
+  worst floor cells held half of the floor's squared error, each seen only while a foot stood in it.
+  elevation_mapping_cupy removes dynamic objects from its height layer too, after the fact by ray casting (the
+  visibility clean-up below); here the class says beforehand which points move. A cell in which only a person was
+  seen keeps no height: the class layer (its evidence) labels it person, the terrain takes it as a hole, which the
+  inpainting (inpaint.py) fills from the floor around it when small (the floor the person hid), and the accuracy
+  report scores it for its class, not its height.
 
 Registration against the map (``registration``; elevation_mapping's drift compensation, a scan-to-map alignment
 in the three pose components that change heights). A per-cell filter cannot remove the plane: every cell the
@@ -69,19 +81,22 @@ them it is not (the gate decides per frame, the clamps apply per frame).
   traced from the sensor to their point; a cell that a ray passes below its stored height by more than
   ``visibility_margin`` + gate·σh loses its confidence (σh² = max_variance, so its next measurement
   re-initialises it), and a cell seen through again in a later frame is cleared (height, variance, count and
-  class evidence), so a person who walked away leaves no bump even where the floor under them is not seen again.
+  class evidence), so what walked away (a person when not a dynamic class, a pushed box) leaves no bump even where
+  the floor under it is not seen again.
   A ray stops two cells before its point; a cell changes at most once per frame, whatever the order of the rays.
 - Semantics: every frame in which a cell is observed first multiplies its class evidence by ``class_decay``
   and then adds one observation split by the class shares of the frame's points in the cell (all of them, both
-  clusters; background points are obstacle evidence; grid.ElevationMap.classes applies the dominance rule). With
-  decay λ, old evidence fades geometrically: a cell seen as person for ever and then as floor becomes ground after
-  ⌈ln(1 − dominance)/ln λ⌉ floor frames (16 for λ = 0.9, dominance 0.8). Cells not observed keep their evidence.
+  clusters and the dynamic ones; background points are obstacle evidence; grid.ElevationMap.classes applies the
+  dominance rule). With decay λ, old evidence fades geometrically: a cell seen as person for ever and then as floor
+  becomes ground after ⌈ln(1 − dominance)/ln λ⌉ floor frames (16 for λ = 0.9, dominance 0.8). Cells not observed
+  keep their evidence.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from semcli.classes import SemanticClass
 from semcli.config import FusionConfig
 from semcli.pipeline.height import HeightMeasurements
 from semcli.pipeline.kernels import (
@@ -147,7 +162,8 @@ def fuse(emap: TiledMap, meas: HeightMeasurements, params: FusionConfig, workspa
     votes = ws.array("fusion.votes", (capacity, nclass), np.int32)
     labels = np.ascontiguousarray(meas.labels, np.uint8)
     gate = params.mahalanobis_threshold
-    touched = accumulate_cells(flat, h, weight, labels, params.cluster_gate, slot, cells, sums, votes)
+    dynamic = dynamic_lookup(params.dynamic_classes, nclass)
+    touched = accumulate_cells(flat, h, weight, labels, dynamic, params.cluster_gate, slot, cells, sums, votes)
     grid = np.array([ox, oy, res])
     prior = np.zeros((3, 3)) if meas.pose_covariance is None else np.asarray(meas.pose_covariance, np.float64)
     plane, plane_cov = np.zeros(3), prior.copy()
@@ -161,7 +177,7 @@ def fuse(emap: TiledMap, meas: HeightMeasurements, params: FusionConfig, workspa
         )  # fmt: skip
         if params.gauge_refit and np.trace(prior) > 0.0:
             _keep_samples(ws, touched, cells, sums, params, sensor, prior)
-    return update_cells(  # every point that reached a cell cast one class vote there
+    return update_cells(  # every point that reached a cell cast one class vote there (dynamic ones only that)
         touched,
         slot,
         cells,
@@ -185,6 +201,13 @@ def fuse(emap: TiledMap, meas: HeightMeasurements, params: FusionConfig, workspa
         plane,
         plane_cov,
     )
+
+
+def dynamic_lookup(names: tuple[str, ...], nclass: int) -> np.ndarray:
+    """(nclass,) bool: whether a point of each class id belongs to ``names`` (``dynamic_classes``)."""
+    out = np.zeros(nclass, np.bool_)
+    out[[SemanticClass[name.upper()] for name in names]] = True
+    return out
 
 
 def _keep_samples(

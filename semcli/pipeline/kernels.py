@@ -319,6 +319,7 @@ def accumulate_cells(
     h: np.ndarray,
     w: np.ndarray,
     labels: np.ndarray,
+    dynamic: np.ndarray,
     gate: float,
     slot: np.ndarray,
     cells: np.ndarray,
@@ -326,7 +327,8 @@ def accumulate_cells(
     votes: np.ndarray,
 ) -> int:
     """Two height clusters for each cell the points fall in (``flat``: cell per point, ``w`` = 1/σ², see
-    cell_index); returns how many cells.
+    cell_index); returns how many cells. A point whose class is ``dynamic`` (bool per class) only votes: a cell
+    touched by such points alone has empty clusters (_frame_measurement's points = 0).
 
     Points are taken in order: a point within the Mahalanobis ``gate`` of a cluster's inverse-variance mean joins
     it (the first cluster tried first), any other point replaces the cluster with fewer points, so the surfaces
@@ -342,7 +344,7 @@ def accumulate_cells(
     touched = 0
     run_cell, k = -1, 0
     aw, as_, an, bw, bs, bn = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-    run_lab, run_votes = 0, 0
+    run_lab, run_votes, run_dynamic = 0, 0, False
     n = flat.shape[0]
     for i in range(n + 1):
         cell, lab = (flat[i], labels[i]) if i < n else (-2, 0)  # -2: a sentinel that flushes the last run
@@ -352,7 +354,7 @@ def accumulate_cells(
         if cell != run_cell or lab != run_lab:
             if run_cell >= 0:
                 votes[k, run_lab] += run_votes
-            run_lab, run_votes = lab, 0
+            run_lab, run_votes, run_dynamic = lab, 0, dynamic[lab]
         if cell != run_cell:
             if run_cell >= 0:
                 sums[k, 0], sums[k, 1], sums[k, 2] = aw, as_, an
@@ -373,6 +375,8 @@ def accumulate_cells(
                 bw, bs, bn = sums[k, 3], sums[k, 4], sums[k, 5]
             run_cell = cell
         run_votes += 1
+        if run_dynamic:
+            continue
         wi, hi = float(w[i]), float(h[i])
         da, db = hi * aw - as_, hi * bw - bs
         if an == 0.0 or da * da * wi <= g2 * (aw * aw + aw * wi):
@@ -391,7 +395,8 @@ def _frame_measurement(
     sums: np.ndarray, k: int, upper_min_points: int, upper_min_share: float
 ) -> tuple[float, float, float]:
     """(p̃, 1/W, points) of the frame's measurement of touched cell k: its upper cluster when that has at least
-    ``upper_min_points`` points and ``upper_min_share`` of the lower one's, else the cluster with more points."""
+    ``upper_min_points`` points and ``upper_min_share`` of the lower one's, else the cluster with more points;
+    points = 0 (p̃ nan) where the cell got only dynamic points (accumulate_cells)."""
     up, low = (3, 0) if sums[k, 4] * sums[k, 0] > sums[k, 1] * sums[k, 3] else (0, 3)  # S_b/W_b > S_a/W_a
     n_up, n_low = sums[k, up + 2], sums[k, low + 2]
     j0 = up if (n_up >= upper_min_points and n_up >= upper_min_share * n_low) or n_up >= n_low else low
@@ -535,7 +540,9 @@ def _fit(
         pvar = float(variance[c])
         if not pvar <= max_variance:  # also an unobserved (nan) cell
             continue
-        meas, inv_w, _ = _frame_measurement(sums, k, upper_min_points, upper_min_share)
+        meas, inv_w, used = _frame_measurement(sums, k, upper_min_points, upper_min_share)
+        if used == 0.0:  # only dynamic points: no height
+            continue
         dx, dy = _cell_offset(c, tiles, tile_shift, x0, y0, res)
         r = meas - float(height[c])
         v = inv_w + pvar
@@ -599,11 +606,14 @@ def sample_frame(
     out_inv_w: np.ndarray,
 ) -> int:
     """Keep every k-th touched cell (k = ⌈touched / capacity⌉, spread over the view like the registration's
-    support) with the frame's uncorrected measurement p̃ and its 1/W there (_frame_measurement); returns how many."""
+    support) that has a height (not only dynamic points) with the frame's uncorrected measurement p̃ and its 1/W
+    there (_frame_measurement); returns how many."""
     step = max(1, -(-touched // out_cells.shape[0]))
     n = 0
     for k in range(0, touched, step):
-        meas, inv_w, _ = _frame_measurement(sums, k, upper_min_points, upper_min_share)
+        meas, inv_w, used = _frame_measurement(sums, k, upper_min_points, upper_min_share)
+        if used == 0.0:
+            continue
         out_cells[n], out_meas[n], out_inv_w[n] = cells[k], meas, inv_w
         n += 1
     return n
@@ -704,7 +714,8 @@ def update_cells(
     plane_cov: np.ndarray,
 ) -> int:
     """One gated, clamped Kalman update and one decayed evidence update per cell accumulate_cells touched (see
-    fusion.py), resetting their ``slot`` to −1; returns the points those cells got (gated or not). The frame's
+    fusion.py), resetting their ``slot`` to −1; returns the points those cells got (gated or not, their class
+    votes); a cell that got only dynamic points gets its votes and no height update. The frame's
     measurement of a cell (_frame_measurement) less the frame's offset ``plane`` at the cell is p̃, with σ² = 1/W +
     the variance of the offset (``plane_cov``) there; (dx, dy) of a cell is its centre less the ``sensor`` xy
     (``grid``: origin x, origin y, resolution). The layers come flattened (cell = slot·tile² + local, tile_cell)."""
@@ -725,10 +736,10 @@ def update_cells(
         points += npts
         prior = float(height[c])
         pvar = float(variance[c])
-        accept = True
-        if math.isnan(prior):
+        accept = used > 0.0  # a cell with only dynamic points: votes, no height
+        if accept and math.isnan(prior):
             prior, pvar = meas, initial_variance
-        elif (meas - prior) * (meas - prior) > gate * gate * (pvar + mvar):
+        elif accept and (meas - prior) * (meas - prior) > gate * gate * (pvar + mvar):
             accept = False
             if policy == POLICY_KEEP_HIGHER:
                 if meas > prior:
