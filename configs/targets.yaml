@@ -4,7 +4,8 @@ sample_session:
   floor_height_mae_m: 0.0015      # floor cells away from height jumps: mean absolute error (1% of the 15 cm riser)
   tread_height_mae_m: 0.0015      # stair-tread cells away from height jumps
   stair_edge_mae_m: 0.005         # cells within the edge margin of a riser (issue 9; measured 1.5 mm)
-  floor_height_rmse_m: 0.008      # floor RMSE incl. the walking person's cells (issue 9 wants 4 mm; measured 6.4 mm)
+  floor_height_rmse_m: 0.004      # floor RMSE incl. the walking person's cells (issue 9; measured 1.14 mm, 6.4 mm
+                                  # before fusion.dynamic_classes kept the person's points out of the heights)
   within_2sigma_min: 0.98         # exact poses while the model assumes pose error: conservative (measured 99.9%)
   semantic_cell_accuracy: 0.95    # share of observed cells whose class matches the ground-truth class grid
 
@@ -19,19 +20,21 @@ sample_session:
 # x 1.5 m)²) = 11.3 mm, so the mean of 40 frames leaves 11.3 / sqrt(40) = 1.8 mm σ; with the stereo noise's own
 # ~1.9 mm σ per cell (exact poses: floor MAE 1.55 mm) the expected floor MAE is 0.8 x sqrt(1.8² + 1.9²) = 2.1 mm
 # before the registration's drift: the issue's 2.0 mm is below what 40 such frames allow, so floor MAE is a
-# regression bar. Floor RMSE is the walking person's cells (seed 1: MAE 2.8, RMSE 12 mm), not the map's plane: the
-# issue's 4 mm is not met. 2σ coverage: every cell's σ² holds the variance of the map's plane (fusion.py), so a
-# session whose frames' mean error is small covers 98-99% and one whose mean is a 2σ draw ~86%; the coverage over
-# sessions is what can be 95% (seeds 0-9: 95.9%), so the mean over 5 seeds is held to 90-99%, each seed to >= 80%.
-# Measured (README): seeds 0-4 mean floor MAE 2.35, RMSE 6.87, tread 0.99, stair edges 6.94 mm, 1σ / 2σ 78.7% /
-# 98.2%, lowest seed 2σ 97.6% (without the gauge refit: 4.70, 8.23, 3.34, 9.12 mm, 44.7% / 73.4%, lowest 16.0%);
-# seeds 0-9 mean 2.61, 7.38, 1.29, 7.38 mm, 71.4% / 95.9%, lowest 86.4% (seed 7, whose 40 frames' mean pose error
+# regression bar. Floor RMSE was the walking person's cells (seed 1: MAE 2.8, RMSE 12 mm), not the map's plane;
+# since fusion.dynamic_classes (person) keeps the person's points out of the heights it meets the issue's 4 mm
+# (seeds 0-4: mean 3.70 mm, 6.87 without; seed 1: 2.96 mm). 2σ coverage: every cell's σ² holds the variance of
+# the map's plane (fusion.py), so a session whose frames' mean error is small covers 98-99% and one whose mean is a
+# 2σ draw ~86%; the coverage over sessions is what can be 95% (seeds 0-9: 96.1%), so the mean over 5 seeds is held to 90-99%, each seed to >= 80%.
+# Measured (README), with the dynamic classes: seeds 0-4 mean floor MAE 2.10, RMSE 3.70, tread 0.99, stair edges
+# 6.94 mm, 1σ / 2σ 79.1% / 98.4%, lowest seed 2σ 97.7% (without them 2.35, 6.87 mm, 78.7% / 98.2%, 97.6%; without
+# the gauge refit, before the dynamic classes: 4.70, 8.23, 3.34, 9.12 mm, 44.7% / 73.4%, lowest 16.0%); seeds 0-9
+# mean 2.34, 3.80, 1.29, 7.38 mm, 71.7% / 96.1%, lowest 86.2% (seed 7, whose 40 frames' mean pose error
 # is -3.2 mm at the mapped cells' centroid: the map sits on it, -3.4 mm).
 noisy_session:                    # mapped with --set fusion.registration=true (off by default)
   session: {seeds: [0, 1, 2, 3, 4], frames: 40, fps: 10.0, width: 320, height: 180, rotation_std_deg: 0.2,
             translation_std_m: 0.01}
   floor_height_mae_m: 0.003       # regression bar: the issue's 0.002 is below the information limit (above)
-  floor_height_rmse_m: 0.008      # regression bar: the issue's 0.004 is not met (the walking person's cells)
+  floor_height_rmse_m: 0.004      # issue 9 (measured 3.70 mm, with the dynamic classes; 6.87 mm without)
   tread_height_mae_m: 0.0015      # issue 9
   stair_edge_mae_m: 0.010         # issue 9
   within_1sigma_min: 0.60         # mean share of floor + tread cells within 1σ (68% when honest): not overconfident

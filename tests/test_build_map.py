@@ -266,8 +266,9 @@ def test_sample_session_traversability_stairs_floor_walls(sample_map: Path) -> N
     assert stairs.sum() > 800 and floor.sum() > 10_000 and walls.sum() > 500
     trav = d["traversable"]
     assert trav[stairs].mean() > 0.99
-    # the rest of the floor cells lie under the walking person's trail (heights the map kept) or at blurred edges
-    assert trav[floor].mean() > 0.9
+    # 99.05% (96.1% when the walking person's points were fused as heights, fusion.dynamic_classes: [], their trail a
+    # row of bumps); the rest lie at blurred edges and beside the trail's person-labelled cells
+    assert trav[floor].mean() > 0.98
     # 4 of 1,146 observed wall cells are traversable: boundary cells where the map saw only the floor beside the wall
     assert trav[walls].mean() < 0.01
     assert not trav[crates].any()  # the camera never sees the crates (behind its start): unknown or off the map

@@ -31,8 +31,9 @@ A frame's points in one cell (its measurement of the cell):
   elevation_mapping_cupy removes dynamic objects from its height layer too, after the fact by ray casting (the
   visibility clean-up below); here the class says beforehand which points move. A cell in which only a person was
   seen keeps no height: the class layer (its evidence) labels it person, the terrain takes it as a hole, which the
-  inpainting (inpaint.py) fills from the floor around it when small (the floor the person hid), and the accuracy
-  report scores it for its class, not its height.
+  inpainting (inpaint.py) fills from the floor around it when small and enclosed (the floor the person hid; most
+  such cells of the synthetic sessions border the unseen floor behind the person and stay unknown), and the
+  accuracy report scores it for its class, not its height.
 
 Registration against the map (``registration``; elevation_mapping's drift compensation, a scan-to-map alignment
 in the three pose components that change heights). A per-cell filter cannot remove the plane: every cell the
