@@ -123,7 +123,8 @@ parameters need no more, and each frame costs 6,236 bytes (12 per sample, sensor
 
 def fuse(emap: TiledMap, meas: HeightMeasurements, params: FusionConfig, workspace: Workspace | None = None) -> int:
     """Fuse one frame's height measurements into ``emap`` in place (height, variance, count, class evidence);
-    returns how many of them reached a cell (the rest fell outside the map's bound or were not finite).
+    returns how many of them reached a cell (the rest fell outside the map's bound or were not finite), the points
+    of ``dynamic_classes`` among them with their class votes only.
 
     The points are indexed into cells (allocating the tiles they land in first), the rays of a subset are
     traced, the points are clustered per touched cell, the frame is registered against the map, then every
