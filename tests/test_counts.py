@@ -4,6 +4,7 @@ fused or counted as dropped by reason (a synthetic walk mapped into a box too sm
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
@@ -12,8 +13,11 @@ import pytest
 from map_scenes import StepScene
 from synth_sessions import small_session
 
+from semcli.classes import SemanticClass
 from semcli.config import load_build_map_config
+from semcli.frame import Frame
 from semcli.geometry import CameraIntrinsics, RigidTransform
+from semcli.pipeline.height import HeightMeasurements
 from semcli.pipeline.report import build_report, summary_table
 from semcli.pipeline.run import (
     DROP_DEPTH,
@@ -40,17 +44,23 @@ def walk(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return small_session(tmp_path_factory.mktemp("walk"), "walk", seed=5, frames=FRAMES)
 
 
-def _run(session: Path, box: dict[str, object], max_frames: int | None = None) -> RunResult:
-    """Map with recorded labels, no Mahalanobis gate, one height cluster per cell and no visibility clean-up (so
-    every point that reaches a cell adds to its count) and no mixed-pixel filter (so the pixels dropped for their
-    depth are exactly those outside the depth range)."""
+def _run(
+    session: Path,
+    box: dict[str, object],
+    max_frames: int | None = None,
+    dynamic: tuple[str, ...] = (),
+    on_frame: Callable[[Frame, RigidTransform, HeightMeasurements], None] | None = None,
+) -> RunResult:
+    """Map with recorded labels, no Mahalanobis gate, one height cluster per cell, no visibility clean-up and no
+    dynamic classes (so every point that reaches a cell adds to its count) and no mixed-pixel filter (so the pixels
+    dropped for their depth are exactly those outside the depth range)."""
     fusion = {"mahalanobis_threshold": float("inf"), "cluster_gate": float("inf"), "visibility_rays": 0}
-    overrides = {"map": box, "fusion": fusion, "frames": {"max": max_frames}}
+    overrides = {"map": box, "fusion": {**fusion, "dynamic_classes": list(dynamic)}, "frames": {"max": max_frames}}
     overrides["cloud"] = {"min_incidence_deg": 0.0}
     cfg = load_build_map_config(overrides=overrides)
     with open_source(session) as source:
         frames = list(source.frames())
-    return run_pipeline(frames, cfg, RecordedSegmenter())
+    return run_pipeline(frames, cfg, RecordedSegmenter(), on_frame=on_frame)
 
 
 def _inside(big: RunResult, small: RunResult) -> np.ndarray:
@@ -79,6 +89,20 @@ def test_a_walk_out_of_the_box_counts_what_it_drops(walk: Path) -> None:
     contributing = int(np.count_nonzero(np.diff([0, *seen])))
     assert small.frames_mapped == contributing < FRAMES == len(small.durations_ns)
     assert big.frames_mapped == FRAMES
+
+
+def test_points_of_dynamic_classes_reach_cells_but_add_no_height(walk: Path) -> None:
+    """With person dynamic the same points reach the big map's cells (and are fused), and its count layer holds all
+    of them but the person-labelled ones, which cast their class votes only."""
+    person: list[int] = []
+
+    def count_person(frame: Frame, pose: RigidTransform, meas: HeightMeasurements) -> None:
+        person.append(int(np.count_nonzero(meas.labels == SemanticClass.PERSON)))
+
+    big, dynamic = _run(walk, BIG_BOX), _run(walk, BIG_BOX, dynamic=("person",), on_frame=count_person)
+    assert dynamic.points == big.points == int(big.emap.count.sum()) and sum(person) > 0
+    assert int(dynamic.emap.count.sum()) == big.points - sum(person)
+    np.testing.assert_allclose(dynamic.emap.class_evidence, big.emap.class_evidence)
 
 
 def test_the_report_and_table_carry_the_counts(walk: Path) -> None:

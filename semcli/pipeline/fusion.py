@@ -27,7 +27,8 @@ A frame's points in one cell (its measurement of the cell):
   touched in a frame gets its evidence and no height update. Why: this is a map of the terrain, and a person
   stands on it for a moment. A foot in a cell that no later frame sees again stayed as a bump (the gate needs a
   later measurement, the visibility clean-up a ray passing below it): on the noisy test session, seed 0, the 20
-  worst floor cells held half of the floor's squared error, each seen only while a foot stood in it.
+  worst floor cells held half of the floor's squared error, each seen only while a foot stood in it (floor RMSE
+  4.4 mm; 3.1 mm with person dynamic). Their rays are traced like all others (Visibility, below).
   elevation_mapping_cupy removes dynamic objects from its height layer too, after the fact by ray casting (the
   visibility clean-up below); here the class says beforehand which points move. A cell in which only a person was
   seen keeps no height: the class layer (its evidence) labels it person, the terrain takes it as a hole, which the
