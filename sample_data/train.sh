@@ -1,18 +1,39 @@
 #!/usr/bin/env bash
-# Issue 8's training run, resumable: generate the wide-domain data set (same seed, same data), then train the lite
-# model, or continue from runs/shipped/last.pt. Run it in the background, niced, e.g.
+# Issue 8's training run of the shipped lite model, resumable and replayable: generate the wide-domain data set
+# (same seed, same bytes), then train the lite model through the recorded schedule. The run was split across
+# working sessions and its cosine length was changed at epoch boundaries to fit them; each stage below resumes
+# from runs/shipped/last.pt with the --epochs that was in force and stops where that stage stopped
+# (--stop-after keeps the schedule of --epochs), so replaying the stages gives the same run, epoch for epoch
+# (runs/shipped/results.csv's lr column). A stage already done (its epoch in last.pt) is skipped, so the script
+# also continues a stopped run. Run it in the background, niced, e.g.
 #   nohup setsid nice -n 19 bash sample_data/train.sh > runs/train_job.log 2>&1 &
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export NUMBA_THREADING_LAYER=omp
 SEMCLI=${SEMCLI:-.venv/bin/semcli}
+PY=${PY:-.venv/bin/python}
+RUN=runs/shipped
 if [ ! -f runs/wide3500/annotations/instances_test.json ]; then
   "$SEMCLI" synth --dataset runs/wide3500 --seed 2 --split 3200,150,150
 fi
-if [ -f runs/shipped/last.pt ]; then
-  "$SEMCLI" train --data runs/wide3500 --out runs/shipped --resume --export runs/shipped/export.pt
-else
-  "$SEMCLI" train --data runs/wide3500 --model-config yolact_res2net_lite --epochs 16 --max-iters 250 --batch-size 8 \
-    --optimizer adamw --lr 0.003 --warmup-iters 200 --schedule cosine --seed 0 --threads 2 --out runs/shipped \
-    --export runs/shipped/export.pt
-fi
+done_epochs() {  # the last finished epoch in the run folder (0 when there is none)
+  [ -f "$RUN/last.pt" ] || { echo 0; return; }
+  "$PY" -c "import sys, torch; print(torch.load(sys.argv[1], map_location='cpu', weights_only=False)['epoch'])" "$RUN/last.pt"
+}
+# stage: the cosine length (--epochs) in force, and the epoch the stage ended after
+STAGES="16:10 40:11 30:14 26:19 30:20 28:27"
+for stage in $STAGES; do
+  epochs=${stage%%:*} stop=${stage##*:}
+  [ "$(done_epochs)" -ge "$stop" ] && continue
+  if [ ! -f "$RUN/last.pt" ]; then
+    "$SEMCLI" train --data runs/wide3500 --model-config yolact_res2net_lite --epochs "$epochs" --stop-after "$stop" \
+      --max-iters 250 --batch-size 8 --optimizer adamw --lr 0.003 --warmup-iters 200 --schedule cosine --seed 0 \
+      --threads 2 --out "$RUN"
+  else
+    "$SEMCLI" train --data runs/wide3500 --out "$RUN" --resume --epochs "$epochs" --stop-after "$stop"
+  fi
+done
+"$PY" -c "
+from pathlib import Path
+from semcli.segmentation.checkpoint import export_weights
+print('exported epoch', export_weights(Path('$RUN/best.pt'), Path('$RUN/export.pt'))['epoch'], 'to $RUN/export.pt')"
