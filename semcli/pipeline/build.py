@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -73,14 +74,7 @@ def _map_into(
 ) -> BuiltMap:
     """The run of :func:`map_session`, writing into the staging folder ``out``."""
     ckpt, seg = segmenter_of(cfg, session)
-    on_cloud = None
-    if ply:
-        palette = class_palette(cfg.colors.model_dump())
-        output_folder(out / "clouds")
-
-        def on_cloud(frame: Frame, cloud: SemanticCloud) -> None:
-            write_ply(out / "clouds" / f"frame_{frame.index:06d}.ply", cloud, palette)
-
+    on_cloud = ply_writer(cfg, out, lambda frame: f"frame_{frame.index:06d}.ply") if ply else None
     checks = RunChecks(cfg, str(session))
     with open_source(session) as source:
         for code, message in source.notices:
@@ -106,6 +100,18 @@ def _map_into(
         inputs |= {"frames_in_session": len(source), "config_file": str(config_file) if config_file else None}
         inputs |= {"segmenter": cfg.segmenter.kind, "model": str(ckpt) if ckpt else None}
     return write_map(out, cfg, notes, result, classes, inputs, checked, accuracy, gt_grids, timing)
+
+
+def ply_writer(cfg: BuildMapConfig, out: Path, name: Callable[[Frame], str]) -> Callable[[Frame, SemanticCloud], None]:
+    """run_pipeline's ``on_cloud`` for ``--ply``: each frame's semantic cloud as out/clouds/<name(frame)>, in the
+    configured class colours."""
+    palette = class_palette(cfg.colors.model_dump())
+    folder = output_folder(out / "clouds")
+
+    def on_cloud(frame: Frame, cloud: SemanticCloud) -> None:
+        write_ply(folder / name(frame), cloud, palette)
+
+    return on_cloud
 
 
 def segmenter_of(cfg: BuildMapConfig, session: str | Path) -> tuple[Path | None, Segmenter]:

@@ -39,16 +39,14 @@ from rich.console import Console
 from rich.table import Table
 
 from semcli import notices
-from semcli.atomic import output_folder, output_set
+from semcli.atomic import output_set
 from semcli.config import BuildMapConfig, FramesConfig
 from semcli.errors import InputError
 from semcli.frame import Frame, GridGroundTruth
 from semcli.geometry import RigidTransform
-from semcli.pipeline.build import OUTPUT_NAMES, BuiltMap, segmenter_of, write_map
+from semcli.pipeline.build import OUTPUT_NAMES, BuiltMap, ply_writer, segmenter_of, write_map
 from semcli.pipeline.checks import RunChecks
-from semcli.pipeline.cloud import SemanticCloud, write_ply
 from semcli.pipeline.height import HeightMeasurements
-from semcli.pipeline.plots import class_palette
 from semcli.pipeline.report import score
 from semcli.pipeline.run import run_pipeline
 from semcli.pipeline.timing import machine_info, summarize
@@ -201,13 +199,10 @@ def _merge_into(
     checks = RunChecks(cfg, label, gravity=False)
     each = [RunChecks(cfg, str(s)) for s in sessions]  # the gravity check, on each session's first frames
     on_cloud = None
-    if ply:
-        palette = class_palette(cfg.colors.model_dump())
-        output_folder(out / "clouds")
-
-        def on_cloud(frame: Frame, cloud: SemanticCloud) -> None:
-            name = f"{tally.current}_{sessions[tally.current].stem}_frame_{frame.index:06d}.ply"
-            write_ply(out / "clouds" / name, cloud, palette)
+    if ply:  # frame numbers restart in each session: the file names say which
+        on_cloud = ply_writer(
+            cfg, out, lambda frame: f"{tally.current}_{sessions[tally.current].stem}_frame_{frame.index:06d}.ply"
+        )
 
     def on_frame(frame: Frame, pose: RigidTransform, meas: HeightMeasurements) -> None:
         checks.frame(frame, pose, meas)
