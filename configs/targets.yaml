@@ -48,11 +48,12 @@ noisy_session:                    # mapped with --set fusion.registration=true (
 # lite model does today, finding the floor, measured against references that do not come from the model:
 # - unseen_scenes: `semcli synth --dataset D --seed 7 --split 0,0,60` (wide domain, scenes never in training,
 #   which used seed 2), `semcli eval --model sample_data/segmenter.pt --data D --split test`. Labelling every
-#   pixel ground scores pixel accuracy 0.485 and ground IoU 0.485 there: the bars ask a clear margin over that.
+#   pixel ground scores pixel accuracy 0.485 and ground IoU 0.485 there (README, "Segmentation", gives the
+#   command): the bars ask a clear margin over that.
 #   Mask/box mAP bars only say "detects instances at all" (an untrained model scores 0).
 # - demo_map: `semcli build-map` on the sample session (make demo), scored against its ground-truth class grid.
 #   Ground IoU >= 0.6: most of the floor is labelled ground. Cell accuracy is below what labelling every cell
-#   ground would score (0.855: the floor dominates the scene), because cells the model's masks cover only in part
+#   ground would score (0.855, command in README: the floor dominates the scene), because cells the model's masks cover only in part
 #   become obstacle (a pixel without a mask is obstacle evidence): the bar is a floor, not a quality claim.
 segmenter:
   checkpoint: sample_data/segmenter.pt
