@@ -71,8 +71,8 @@ def test_resume_continues_the_same_loss_curve(shapes: Path, tiny_yaml: Path, tmp
 
 
 def test_stop_after_splits_a_cosine_run_without_changing_it(shapes: Path, tiny_yaml: Path, tmp_path: Path) -> None:
-    """`train --epochs 3 --stop-after 1`, then `--resume --stop-after 2`, then `--resume`: the same weights and
-    learning rates as 3 epochs in one go (the cosine spans the 3 epochs in both)."""
+    """`train --epochs 3 --stop-after 1`, then (moved to another folder) `--resume --stop-after 2`, then `--resume`:
+    the same weights and learning rates as 3 epochs in one go (the cosine spans the 3 epochs in both)."""
     base = ["train", "--data", str(shapes), "--model-config", str(tiny_yaml), "--batch-size", "2", "--seed", "5"]
     base += ["--lr", "5e-3", "--warmup-iters", "2", "--threads", "1"]
     runner = CliRunner()
@@ -81,15 +81,17 @@ def test_stop_after_splits_a_cosine_run_without_changing_it(shapes: Path, tiny_y
     first = runner.invoke(app, [*base, "--epochs", "3", "--stop-after", "1", "--out", str(split)])
     assert first.exit_code == 0, first.output
     assert load_checkpoint(split / "last.pt", for_resume=True)["epoch"] == 1
+    split = split.rename(tmp_path / "moved")  # a stopped run goes on in the folder it is in now
     resume = ["train", "--data", str(shapes), "--out", str(split), "--resume", "--threads", "1"]
     assert runner.invoke(app, [*resume, "--stop-after", "2"]).exit_code == 0
     assert load_checkpoint(split / "last.pt", for_resume=True)["epoch"] == 2
+    assert not (tmp_path / "b").exists()
     assert runner.invoke(app, resume).exit_code == 0
     rows = {}
-    for run in ("a", "b"):
+    for run in ("a", "moved"):
         with (tmp_path / run / "results.csv").open() as fh:
             rows[run] = [(r["epoch"], r["lr"], r["loss_total"]) for r in csv.DictReader(fh)]
-    assert len(rows["a"]) == 3 and rows["a"] == rows["b"]
+    assert len(rows["a"]) == 3 and rows["a"] == rows["moved"]
     a = load_checkpoint(tmp_path / "a" / "last.pt", for_resume=True)["model"]
     b = load_checkpoint(split / "last.pt", for_resume=True)["model"]
     for name, tensor in a.items():

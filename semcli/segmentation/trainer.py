@@ -247,10 +247,10 @@ class Trainer:
         if config.threads:
             torch.set_num_threads(config.threads)
         state = load_checkpoint(config.out / "last.pt", for_resume=True) if resume else None
-        if state is not None:  # the saved settings win; an explicit epochs may extend the run
-            saved = state["train_config"]
+        if state is not None:  # the saved settings win; an explicit epochs may extend the run, and the folders
+            saved = state["train_config"]  # given now win (a run moved or cloned elsewhere goes on where it is)
             epochs = config.epochs if "epochs" in config.model_fields_set else saved["epochs"]
-            config = TrainConfig.model_validate({**saved, "epochs": epochs})
+            config = TrainConfig.model_validate({**saved, "epochs": epochs, "data": config.data, "out": config.out})
         if self.dist.world > 1 and config.device == "cuda":
             config = config.model_copy(update={"device": f"cuda:{os.environ.get('LOCAL_RANK', '0')}"})
         self.config = config
