@@ -11,7 +11,7 @@ from torch import nn
 
 from semcli.errors import InputError
 from semcli.segmentation.complexity import count_macs, count_parameters
-from semcli.segmentation.config import load_model_config
+from semcli.segmentation.config import load_model_config, model_config_from_dict
 from semcli.segmentation.yolact import build_model, make_priors
 
 CONFIGS = ["yolact_r50", "yolact_res2net50", "yolact_res2net_lite"]
@@ -107,3 +107,27 @@ def test_lite_is_much_cheaper_than_the_full_models() -> None:
     for full in ("yolact_r50", "yolact_res2net50"):
         n_full = count_parameters(build_model(load_model_config(full), 4))
         assert 28e6 < n_full < 33e6 and count_parameters(lite_model) < n_full / 10, full
+
+
+def test_group_norm_sits_in_fpn_head_and_protonet_but_never_on_the_prototypes() -> None:
+    lite = load_model_config("yolact_res2net_lite")
+    assert lite.head_norm == "group"
+    model = build_model(lite, 4)
+    norms = [name for name, m in model.named_modules() if isinstance(m, nn.GroupNorm)]
+    # FPN: 3 smoothing + 2 downsampling convs; head: head_convs; protonet: proto_convs + the conv after upsampling
+    assert len(norms) == 5 + lite.head_convs + lite.proto_convs + 1
+    assert all(n.startswith(("fpn.smooth", "fpn.down", "head.upfeature", "protonet")) for n in norms)
+    last = model.protonet[-1]
+    assert isinstance(last[0], nn.Conv2d) and last[0].bias is not None and isinstance(last[1], nn.ReLU)
+    # a normalised conv has no bias of its own (GroupNorm's shift replaces it)
+    assert model.fpn.smooth[0][0].bias is None
+    for full in ("yolact_r50", "yolact_res2net50"):
+        assert not any(isinstance(m, nn.GroupNorm) for m in build_model(load_model_config(full), 4).modules())
+
+
+def test_a_checkpoint_config_without_head_norm_builds_yolacts_norm_free_heads() -> None:
+    cfg = load_model_config("yolact_res2net_lite").model_dump()
+    del cfg["head_norm"]  # checkpoints written before the key existed
+    model = build_model(model_config_from_dict(cfg, "old checkpoint"), 4)
+    assert not any(isinstance(m, nn.GroupNorm) for m in model.modules())
+    assert isinstance(model.fpn.smooth[0], nn.Conv2d)

@@ -9,3 +9,4 @@ backbone:
 fpn_channels: 256
 num_prototypes: 32
 proto_convs: 1
+head_norm: group

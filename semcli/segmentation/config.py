@@ -53,6 +53,9 @@ class ModelConfig(_Strict):
     anchor_scales: tuple[float, float, float, float, float] = (24, 48, 96, 192, 384)
     """Anchor side per level P3..P7 in pixels at a 550-pixel input (YOLACT); scaled with input_size."""
     aspect_ratios: tuple[float, ...] = (1.0, 0.5, 2.0)
+    head_norm: Literal["none", "group"] = "none"
+    """Normalisation of the FPN, prediction-head and protonet convs: "none" is YOLACT (a pretrained backbone);
+    "group" (GroupNorm, 32 groups) lets a model trained from scratch learn its prototypes (ScratchDet)."""
     loss: LossConfig = LossConfig()
 
 

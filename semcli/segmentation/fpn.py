@@ -5,15 +5,32 @@ from __future__ import annotations
 from torch import Tensor, nn
 from torch.nn import functional
 
+NORM_GROUPS = 32
+"""GroupNorm's group count (Wu & He 2018), capped at the channel count."""
+
+
+def conv_norm(cin: int, cout: int, kernel: int, stride: int = 1, norm: str = "none") -> nn.Module:
+    """A conv with bias, or without bias + GroupNorm when ``norm`` is "group" (no activation)."""
+    conv = nn.Conv2d(cin, cout, kernel, stride, padding=kernel // 2, bias=norm == "none")
+    if norm == "none":
+        return conv
+    if norm == "group":
+        groups = NORM_GROUPS
+        while cout % groups:
+            groups //= 2
+        return nn.Sequential(conv, nn.GroupNorm(groups, cout))
+    raise ValueError(f"unknown norm {norm!r}")
+
 
 class FPN(nn.Module):
-    """``forward([C3, C4, C5])`` -> [P3, P4, P5, P6, P7], all with ``channels`` channels."""
+    """``forward([C3, C4, C5])`` -> [P3, P4, P5, P6, P7], all with ``channels`` channels; ``norm`` applies to the
+    smoothing and downsampling convs."""
 
-    def __init__(self, in_channels: list[int], channels: int) -> None:
+    def __init__(self, in_channels: list[int], channels: int, norm: str = "none") -> None:
         super().__init__()
         self.lateral = nn.ModuleList(nn.Conv2d(c, channels, 1) for c in in_channels)
-        self.smooth = nn.ModuleList(nn.Conv2d(channels, channels, 3, padding=1) for _ in in_channels)
-        self.down = nn.ModuleList(nn.Conv2d(channels, channels, 3, stride=2, padding=1) for _ in range(2))
+        self.smooth = nn.ModuleList(conv_norm(channels, channels, 3, norm=norm) for _ in in_channels)
+        self.down = nn.ModuleList(conv_norm(channels, channels, 3, stride=2, norm=norm) for _ in range(2))
 
     def forward(self, feats: list[Tensor]) -> list[Tensor]:
         x: Tensor | None = None

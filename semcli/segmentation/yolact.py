@@ -10,15 +10,15 @@ from torch import Tensor, nn
 
 from semcli.segmentation.backbone import Backbone
 from semcli.segmentation.config import ModelConfig, scaled
-from semcli.segmentation.fpn import FPN
+from semcli.segmentation.fpn import FPN, conv_norm
 
 REFERENCE_SIZE = 550
 """YOLACT's anchor scales are given in pixels at this input size."""
 
 
-def conv_relu(cin: int, cout: int, kernel: int = 3) -> nn.Sequential:
-    """Conv with bias + ReLU (the head and protonet blocks)."""
-    return nn.Sequential(nn.Conv2d(cin, cout, kernel, padding=kernel // 2), nn.ReLU(inplace=True))
+def conv_relu(cin: int, cout: int, kernel: int = 3, norm: str = "none") -> nn.Sequential:
+    """Conv (+ GroupNorm when ``norm`` is "group") + ReLU: the head and protonet blocks."""
+    return nn.Sequential(conv_norm(cin, cout, kernel, norm=norm), nn.ReLU(inplace=True))
 
 
 def make_priors(
@@ -42,10 +42,12 @@ def make_priors(
 class PredictionHead(nn.Module):
     """Shared across P3-P7: per anchor (C+1) class logits, 4 box offsets and k tanh mask coefficients."""
 
-    def __init__(self, channels: int, num_classes: int, num_anchors: int, num_coefs: int, convs: int) -> None:
+    def __init__(
+        self, channels: int, num_classes: int, num_anchors: int, num_coefs: int, convs: int, norm: str = "none"
+    ) -> None:
         super().__init__()
         self.num_anchors, self.num_coefs = num_anchors, num_coefs
-        self.upfeature = nn.Sequential(*(conv_relu(channels, channels) for _ in range(convs)))
+        self.upfeature = nn.Sequential(*(conv_relu(channels, channels, norm=norm) for _ in range(convs)))
         self.loc = nn.Conv2d(channels, num_anchors * 4, 3, padding=1)
         self.conf = nn.Conv2d(channels, num_anchors * (num_classes + 1), 3, padding=1)
         self.coef = nn.Conv2d(channels, num_anchors * num_coefs, 3, padding=1)
@@ -61,12 +63,13 @@ class PredictionHead(nn.Module):
         return flat(self.loc(x), 4), flat(self.conf(x), num_cls), torch.tanh(flat(self.coef(x), self.num_coefs))
 
 
-def make_protonet(channels: int, num_prototypes: int, convs: int) -> nn.Sequential:
-    """3x3 convs on P3, x2 bilinear upsampling, a 3x3 conv, a 1x1 conv to k prototypes (ReLU throughout)."""
+def make_protonet(channels: int, num_prototypes: int, convs: int, norm: str = "none") -> nn.Sequential:
+    """3x3 convs on P3, x2 bilinear upsampling, a 3x3 conv, a 1x1 conv to k prototypes (ReLU throughout; ``norm``
+    applies to the 3x3 convs, never to the prototypes themselves)."""
     return nn.Sequential(
-        *(conv_relu(channels, channels) for _ in range(convs)),
+        *(conv_relu(channels, channels, norm=norm) for _ in range(convs)),
         nn.Upsample(scale_factor=2, mode="bilinear", align_corners=False),
-        conv_relu(channels, channels),
+        conv_relu(channels, channels, norm=norm),
         conv_relu(channels, num_prototypes, 1),
     )
 
@@ -94,10 +97,12 @@ class Yolact(nn.Module):
         self.cfg, self.num_classes = cfg, num_classes
         channels = scaled(cfg.fpn_channels, cfg.width_multiplier)
         self.backbone = Backbone(cfg)
-        self.fpn = FPN(self.backbone.out_channels, channels)
+        self.fpn = FPN(self.backbone.out_channels, channels, cfg.head_norm)
         self.num_anchors = len(cfg.aspect_ratios)
-        self.head = PredictionHead(channels, num_classes, self.num_anchors, cfg.num_prototypes, cfg.head_convs)
-        self.protonet = make_protonet(channels, cfg.num_prototypes, cfg.proto_convs)
+        self.head = PredictionHead(
+            channels, num_classes, self.num_anchors, cfg.num_prototypes, cfg.head_convs, cfg.head_norm
+        )
+        self.protonet = make_protonet(channels, cfg.num_prototypes, cfg.proto_convs, cfg.head_norm)
         self.semantic = nn.Conv2d(channels, num_classes, 1)
         self._priors: dict[tuple[tuple[tuple[int, int], ...], torch.device], Tensor] = {}
 
