@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
 # Issue 8's training run of the shipped lite model, resumable and replayable: generate the wide-domain data set
-# (same seed, same bytes), then train the lite model through the recorded schedule. The run was split across
-# working sessions and its cosine length was changed at epoch boundaries to fit them; each stage below resumes
-# from runs/shipped/last.pt with the --epochs that was in force and stops where that stage stopped
-# (--stop-after keeps the schedule of --epochs), so replaying the stages gives the same run, epoch for epoch
-# (runs/shipped/results.csv's lr column). A stage already done (its epoch in last.pt) is skipped, so the script
-# also continues a stopped run. Run it in the background, niced, e.g.
+# (same seed, same bytes), then train the lite model (GroupNorm heads) through the recorded schedule. A run split
+# across working sessions may have its cosine length changed at epoch boundaries; each stage below resumes from
+# runs/shipped/last.pt with the --epochs that was in force and stops where that stage stopped (--stop-after keeps
+# the schedule of --epochs), so replaying the stages gives the same run, epoch for epoch (runs/shipped/results.csv's
+# lr column). The fourth session's run is one stage: 28 epochs in one cosine. A stage already done (its epoch in
+# last.pt) is skipped, so the script also continues a stopped run. Run it in the background, niced, e.g.
 #   nohup setsid nice -n 19 bash sample_data/train.sh > runs/train_job.log 2>&1 &
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -21,7 +21,7 @@ done_epochs() {  # the last finished epoch in the run folder (0 when there is no
   "$PY" -c "import sys, torch; print(torch.load(sys.argv[1], map_location='cpu', weights_only=False)['epoch'])" "$RUN/last.pt"
 }
 # stage: the cosine length (--epochs) in force, and the epoch the stage ended after
-STAGES="16:10 40:11 30:14 26:19 30:20 28:27"
+STAGES="28:28"
 for stage in $STAGES; do
   epochs=${stage%%:*} stop=${stage##*:}
   [ "$(done_epochs)" -ge "$stop" ] && continue
