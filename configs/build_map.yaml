@@ -54,6 +54,7 @@ fusion:                     # semcli/pipeline/fusion.py documents the model
   visibility_margin: 0.05   # m a ray must pass below a cell (beyond gate·σh) to see through it
   dynamic_classes: [person] # classes that move: class evidence only, no height (the terrain shows what they hid)
   class_dominance: 0.8      # a cell's class is the dominant one above this share of its evidence, else obstacle
+  merge_walkable: true      # no class dominates but ground + stairs do: the larger of the two, not obstacle
   class_decay: 0.9          # decay of a cell's class evidence per observed frame, so a person who walked away fades
 
 colors:                     # #rrggbb per map class

@@ -179,6 +179,10 @@ class FusionConfig(Strict):
     bump (noisy test sessions, seeds 0-4: floor RMSE 6.9 -> 3.7 mm; [] fuses their heights like any other)."""
     class_dominance: Annotated[float, Field(gt=0, le=1)] = 0.8
     """Share of the evidence a class must exceed to be the cell's class (else obstacle)."""
+    merge_walkable: bool = True
+    """Where no class dominates but ground and stairs together do, the cell takes the larger of the two instead of
+    obstacle (grid.ElevationMap.classes): a segmenter that confuses the two walkable classes should not block the
+    way (false = the paper's rule as written)."""
     class_decay: Annotated[float, Field(gt=0, le=1)] = 0.9
     """Factor on a cell's class evidence per frame in which the cell is observed (1 = plain counts)."""
 

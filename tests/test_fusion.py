@@ -113,6 +113,23 @@ def test_dominance_rule_through_fusion() -> None:
     assert emap.classes(0.75).tolist()[0][1] == g
 
 
+def test_walkable_merge_labels_ground_stairs_mixtures_walkable_only() -> None:
+    geo = GridGeometry(rows=1, cols=4, resolution=1.0, origin_xy=(0.0, 0.0))
+    emap = DenseView(geo)
+    g, s, p, o = SemanticClass.GROUND, SemanticClass.STAIRS, SemanticClass.PERSON, SemanticClass.OBSTACLE
+    # 60/40 ground/stairs, 30/70, 60/20/20 with a person (walkable share exactly 80 %), 50/50
+    cells = {0: [g] * 6 + [s] * 4, 1: [g] * 3 + [s] * 7, 2: [g] * 6 + [s] * 2 + [p] * 2, 3: [g] * 5 + [s] * 5}
+    x = np.concatenate([np.full(len(v), c + 0.5) for c, v in cells.items()]).astype(np.float32)
+    labels = np.concatenate([np.array(v, np.uint8) for v in cells.values()])
+    n = len(x)
+    meas = HeightMeasurements(
+        x, np.full(n, 0.5, np.float32), np.zeros(n, np.float32), np.full(n, 1e-4, np.float32), labels
+    )
+    fuse(emap.tiles, meas, FusionConfig())
+    assert emap.classes(0.8).tolist() == [[o, o, o, o]]
+    assert emap.classes(0.8, merge_walkable=True).tolist() == [[g, s, o, g]]
+
+
 def test_person_then_floor_decays_to_ground() -> None:
     params = FusionConfig(dynamic_classes=())  # the person's heights are fused too, so the height follows below
     lam, dom = params.class_decay, params.class_dominance

@@ -36,11 +36,12 @@ def test_the_shipped_segmenter_keeps_its_quality_on_unseen_scenes(unseen_scenes:
     semantic = unseen_scenes["semantic"]
     assert semantic["pixel_accuracy"] >= bars["pixel_accuracy"]
     assert semantic["iou"]["ground"] >= bars["ground_iou"]
+    assert semantic["iou"]["stairs"] >= bars["stairs_iou"]
     assert unseen_scenes["mask"]["map"] >= bars["mask_map"]
     assert unseen_scenes["box"]["map"] >= bars["box_map"]
 
 
-def test_the_demo_map_made_with_the_shipped_segmenter_finds_the_floor(tmp_path: Path) -> None:
+def test_the_demo_map_made_with_the_shipped_segmenter_finds_the_floor_and_stairs(tmp_path: Path) -> None:
     """`make demo`'s run: build-map on the sample session with the default (model) segmenter, scored against the
     session's ground-truth class grid."""
     out = tmp_path / "demo"
@@ -50,4 +51,5 @@ def test_the_demo_map_made_with_the_shipped_segmenter_finds_the_floor(tmp_path: 
     assert report["config"]["segmenter"]["kind"] == "model"
     assert report["accuracy"]["semantic_accuracy"] >= bars["semantic_cell_accuracy"]
     assert report["accuracy"]["iou"]["ground"] >= bars["ground_iou"]
+    assert report["accuracy"]["iou"]["stairs"] >= bars["stairs_iou"]
     assert report["segmenter_pixel_accuracy"] >= bars["segmenter_pixel_accuracy"]

@@ -56,14 +56,22 @@ class ElevationMap:
         self.count = np.zeros(shape, np.uint32)
         self.class_evidence = np.zeros((*shape, NUM_CLASSES), np.float32)
 
-    def classes(self, dominance: float) -> np.ndarray:
+    def classes(self, dominance: float, *, merge_walkable: bool = False) -> np.ndarray:
         """(rows, cols) uint8 class layer: the dominant class where its share of the evidence exceeds
-        ``dominance`` (0.8 in the paper), OBSTACLE where no class dominates, UNOBSERVED where nothing was seen."""
+        ``dominance`` (0.8 in the paper), OBSTACLE where no class dominates, UNOBSERVED where nothing was seen.
+        With ``merge_walkable`` a cell where no class dominates but the walkable classes (ground, stairs) together
+        do takes the larger of them (ground on a tie): mixing up two walkable classes does not make an obstacle."""
         total = self.class_evidence.sum(axis=2)
         best = self.class_evidence.argmax(axis=2).astype(np.uint8)
         share = np.divide(self.class_evidence.max(axis=2), total, out=np.zeros_like(total), where=total > 0)
         out = np.where(share > dominance, best, np.uint8(SemanticClass.OBSTACLE)).astype(np.uint8)
         out[best == SemanticClass.BACKGROUND] = SemanticClass.OBSTACLE
+        if merge_walkable:
+            walkable = np.array(sorted(TRAVERSABLE), np.uint8)
+            evidence = self.class_evidence[..., walkable]
+            walk_share = np.divide(evidence.sum(axis=2), total, out=np.zeros_like(total), where=total > 0)
+            merged = (out == SemanticClass.OBSTACLE) & (walk_share > dominance)
+            out[merged] = walkable[evidence.argmax(axis=2)][merged]
         out[total <= 0] = UNOBSERVED
         return out
 
