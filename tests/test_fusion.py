@@ -97,11 +97,9 @@ def test_keep_higher_policy() -> None:
     assert emap.variance[0, 0] == pytest.approx(0.01 * 2e-5 / (0.01 + 2e-5), rel=1e-5)
 
 
-def test_dominance_rule_through_fusion() -> None:
-    geo = GridGeometry(rows=1, cols=4, resolution=1.0, origin_xy=(0.0, 0.0))
-    emap = DenseView(geo)
-    g, p, b = SemanticClass.GROUND, SemanticClass.PERSON, SemanticClass.BACKGROUND
-    cells = {0: [g] * 9 + [p], 1: [g] * 8 + [p] * 2, 2: [b] * 9 + [g]}  # 90 %, exactly 80 %, background
+def _fused_row(cells: dict[int, list[SemanticClass]]) -> DenseView:
+    """A 1x4 map of 1 m cells after one frame whose points in cell c carry the labels cells[c] (one point each)."""
+    emap = DenseView(GridGeometry(rows=1, cols=4, resolution=1.0, origin_xy=(0.0, 0.0)))
     x = np.concatenate([np.full(len(v), c + 0.5) for c, v in cells.items()]).astype(np.float32)
     labels = np.concatenate([np.array(v, np.uint8) for v in cells.values()])
     n = len(x)
@@ -109,23 +107,22 @@ def test_dominance_rule_through_fusion() -> None:
         x, np.full(n, 0.5, np.float32), np.zeros(n, np.float32), np.full(n, 1e-4, np.float32), labels
     )
     fuse(emap.tiles, meas, FusionConfig())
+    return emap
+
+
+def test_dominance_rule_through_fusion() -> None:
+    g, p, b = SemanticClass.GROUND, SemanticClass.PERSON, SemanticClass.BACKGROUND
+    emap = _fused_row({0: [g] * 9 + [p], 1: [g] * 8 + [p] * 2, 2: [b] * 9 + [g]})  # 90 %, exactly 80 %, background
     assert emap.classes(0.8).tolist() == [[g, SemanticClass.OBSTACLE, SemanticClass.OBSTACLE, UNOBSERVED]]
     assert emap.classes(0.75).tolist()[0][1] == g
 
 
 def test_walkable_merge_labels_ground_stairs_mixtures_walkable_only() -> None:
-    geo = GridGeometry(rows=1, cols=4, resolution=1.0, origin_xy=(0.0, 0.0))
-    emap = DenseView(geo)
     g, s, p, o = SemanticClass.GROUND, SemanticClass.STAIRS, SemanticClass.PERSON, SemanticClass.OBSTACLE
     # 60/40 ground/stairs, 30/70, 60/20/20 with a person (walkable share exactly 80 %), 50/50
-    cells = {0: [g] * 6 + [s] * 4, 1: [g] * 3 + [s] * 7, 2: [g] * 6 + [s] * 2 + [p] * 2, 3: [g] * 5 + [s] * 5}
-    x = np.concatenate([np.full(len(v), c + 0.5) for c, v in cells.items()]).astype(np.float32)
-    labels = np.concatenate([np.array(v, np.uint8) for v in cells.values()])
-    n = len(x)
-    meas = HeightMeasurements(
-        x, np.full(n, 0.5, np.float32), np.zeros(n, np.float32), np.full(n, 1e-4, np.float32), labels
+    emap = _fused_row(
+        {0: [g] * 6 + [s] * 4, 1: [g] * 3 + [s] * 7, 2: [g] * 6 + [s] * 2 + [p] * 2, 3: [g] * 5 + [s] * 5}
     )
-    fuse(emap.tiles, meas, FusionConfig())
     assert emap.classes(0.8).tolist() == [[o, o, o, o]]
     assert emap.classes(0.8, merge_walkable=True).tolist() == [[g, s, o, g]]
 
