@@ -89,9 +89,9 @@ them it is not (the gate decides per frame, the clamps apply per frame).
 - Semantics: every frame in which a cell is observed first multiplies its class evidence by ``class_decay``
   and then adds one observation split by the class shares of the frame's points in the cell (all of them, both
   clusters and the dynamic ones; background points are obstacle evidence; grid.ElevationMap.classes applies the
-  dominance rule). With decay λ, old evidence fades geometrically: a cell seen as person for ever and then as floor
-  becomes ground after ⌈ln(1 − dominance)/ln λ⌉ floor frames (16 for λ = 0.9, dominance 0.8). Cells not observed
-  keep their evidence.
+  dominance rule, and with ``merge_walkable`` keeps ground/stairs mixtures walkable). With decay λ, old evidence
+  fades geometrically: a cell seen as person for ever and then as floor becomes ground after ⌈ln(1 − dominance)/ln
+  λ⌉ floor frames (16 for λ = 0.9, dominance 0.8). Cells not observed keep their evidence.
 """
 
 from __future__ import annotations
