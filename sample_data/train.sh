@@ -5,7 +5,7 @@
 # runs/shipped/last.pt with the --epochs that was in force and stops where that stage stopped (--stop-after keeps
 # the schedule of --epochs), so replaying the stages gives the same run, epoch for epoch (runs/shipped/results.csv's
 # lr column). Fourth session: 28 epochs in one cosine, then 60 (to 36; the fifth session went on to 60, the
-# shipped model is its epoch 52), then 100 (fifth session, to 73; not yet shipped). A stage already done (its epoch in
+# best epoch then was 52), then 100 (fifth session to 73, sixth on to 100; the shipped model is its epoch 91). A stage already done (its epoch in
 # last.pt) is skipped, so the script also continues a stopped run. Run it in the background, niced, e.g.
 #   nohup setsid nice -n 19 bash sample_data/train.sh > runs/train_job.log 2>&1 &
 set -euo pipefail
@@ -22,7 +22,7 @@ done_epochs() {  # the last finished epoch in the run folder (0 when there is no
   "$PY" -c "import sys, torch; print(torch.load(sys.argv[1], map_location='cpu', weights_only=False)['epoch'])" "$RUN/last.pt"
 }
 # stage: the cosine length (--epochs) in force, and the epoch the stage ended after
-STAGES="28:28 60:60 100:73"
+STAGES="28:28 60:60 100:100"
 for stage in $STAGES; do
   epochs=${stage%%:*} stop=${stage##*:}
   [ "$(done_epochs)" -ge "$stop" ] && continue
