@@ -53,12 +53,15 @@ def playback(path: Path) -> tuple[dict[str, Any], list[Any], list[tuple[str, flo
         s.open(s.get_stream_profiles())
         s.start(queue)
     frames = []
+    started = False  # the player also reads "stopped" before its first frame, on a busy machine for a while
     deadline = time.monotonic() + 60.0  # read until the player has stopped and the queue is empty, not a pause
     while time.monotonic() < deadline:
         got, f = queue.try_wait_for_frame(100)
+        status = player.current_status()
+        started = started or got or status == rs.playback_status.playing
         if got and f.is_video_frame():
             frames.append((f.get_profile().stream_type().name, f.get_timestamp(), np.asanyarray(f.get_data()).copy()))
-        elif not got and player.current_status() == rs.playback_status.stopped:
+        elif not got and started and status == rs.playback_status.stopped:
             break
     else:
         raise AssertionError(f"{path}: librealsense's playback did not stop within 60 s")
