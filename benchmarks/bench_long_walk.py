@@ -89,7 +89,7 @@ def map_prefix(session: str, frames: int, skip: int = 0) -> dict[str, Any]:
         slot, r, c = np.nonzero(tiles.count[: tiles.n_tiles])
         rows, cols = tiles.tiles[slot, 0] * tiles.tile + r, tiles.tiles[slot, 1] * tiles.tile + c
         waste = {t: len(np.unique((rows // t) * (1 << 32) + cols // t)) * t * t / max(cells, 1) for t in TILE_SIZES}
-        accuracy, _ = score(result, cfg, result.emap.classes(cfg.fusion.class_dominance), gt, source.metadata)
+        accuracy, _ = score(result, cfg, result.classes(), gt, source.metadata)
     return {
         "frames": result.frames_read,
         "stages_ns": result.durations_ns[:, 1:].sum(axis=1).tolist(),  # cloud + height + fusion

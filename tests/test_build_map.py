@@ -64,7 +64,7 @@ def _check_step_map(result) -> None:
     assert np.all(emap.count[floor] > 0) and np.all(emap.count[tread] > 0)
     np.testing.assert_allclose(emap.height[floor], 0.0, atol=1e-4)
     np.testing.assert_allclose(emap.height[tread], RISER, atol=1e-4)
-    classes = emap.classes(result.fusion.class_dominance)
+    classes = result.classes()
     assert np.all(classes[floor] == SemanticClass.GROUND)
     assert np.all(classes[tread] == SemanticClass.STAIRS)
     assert result.durations_ns.shape == (result.frames_mapped, len(STAGES))

@@ -91,7 +91,7 @@ def test_a_rendered_prefix_maps_onto_its_ground_truth(tmp_path: Path) -> None:
         assert len(source) == 12
         assert json.loads(source.metadata["synth"]["scene"])["kind"] == "walk"
         result = run_pipeline(source.frames(), cfg, RecordedSegmenter())
-        accuracy, _ = score(result, cfg, result.emap.classes(0.8), source.ground_truth_grid, source.metadata)
+        accuracy, _ = score(result, cfg, result.classes(), source.ground_truth_grid, source.metadata)
     assert accuracy is not None and result.frames_mapped == 12
     assert accuracy.floor.cells > 5000 and accuracy.floor.mean_abs_m < 0.003
     assert accuracy.semantic_accuracy > 0.9

@@ -91,7 +91,7 @@ def _map_into(
             on_frame=checks.frame,
         )
         checked = checks.finish(result.emap, len(result.durations_ns), result.points)
-        classes = result.emap.classes(cfg.fusion.class_dominance, merge_walkable=cfg.fusion.merge_walkable)
+        classes = result.classes()
         timing = summarize(result.durations_ns, machine_info(), read_ns=result.read_ns)
         accuracy, gt_grids = score(result, cfg, classes, source.ground_truth_grid, source.metadata)
         inputs = {"session": str(session), "session_metadata": source.metadata, "recovered": source.recovered}

@@ -243,7 +243,7 @@ def _merge_into(
                 "against the first session's only",
             )
             tally.end()
-    classes = result.emap.classes(cfg.fusion.class_dominance, merge_walkable=cfg.fusion.merge_walkable)
+    classes = result.classes()
     timing = summarize(result.durations_ns, machine_info(), read_ns=result.read_ns)
     accuracy, gt_grids = score(result, cfg, classes, truth, sources[0].metadata)
     per_session = _per_session(sessions, sources, frames, tally, result.frame_points, gravity)

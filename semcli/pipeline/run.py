@@ -170,6 +170,10 @@ class RunResult:
         """The map's dense view (tiles.TiledMap.dense), made when first asked for."""
         return self.tiles.dense()
 
+    def classes(self) -> np.ndarray:
+        """The class layer by this run's fusion rule (dominance, walkable merge): the one build-map writes."""
+        return self.emap.classes(self.fusion.class_dominance, merge_walkable=self.fusion.merge_walkable)
+
 
 class _RateColumn(ProgressColumn):
     """Frames per second of the progress task."""
