@@ -1,5 +1,6 @@
 """Segmentation speed on this CPU with 2 threads: model forward per config at its input size, post-processing of
-a frame with 10 instances at 640x480, and the lite model's whole frame (resize + model + post-processing)."""
+a frame with 10 instances at 640x480, the lite model's whole frame (resize + model + post-processing), and the
+shipped checkpoint's class image at 848x480 as build-map makes it."""
 
 from __future__ import annotations
 
@@ -7,8 +8,10 @@ import numpy as np
 import pytest
 import torch
 
+from semcli.config import REPO_ROOT
 from semcli.segmentation.config import load_model_config
 from semcli.segmentation.postprocess import postprocess
+from semcli.segmentation.predictor import Predictor
 from semcli.segmentation.preprocess import to_tensor
 from semcli.segmentation.yolact import Yolact, build_model
 
@@ -66,3 +69,12 @@ def test_lite_frame(benchmark) -> None:
 
     with torch.inference_mode():
         assert benchmark.pedantic(frame, rounds=20, warmup_rounds=2) > 0
+
+
+def test_shipped_class_image_848x480(benchmark) -> None:
+    """build-map's per-frame segmentation with the shipped checkpoint at the D455's 848x480: network, instance
+    post-processing and the class image (with the dense semantic head, its logits resized to the frame)."""
+    predictor = Predictor.from_checkpoint(REPO_ROOT / "sample_data" / "segmenter.pt")
+    rgb = np.random.default_rng(0).integers(0, 255, (480, 848, 3), dtype=np.uint8)
+    image = benchmark.pedantic(predictor.class_image, args=(rgb,), rounds=20, warmup_rounds=2)
+    assert image.shape == (480, 848)

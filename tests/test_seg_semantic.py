@@ -16,6 +16,7 @@ from semcli.classes import SEGMENTATION_CLASSES
 from semcli.cli import main
 from semcli.config import REPO_ROOT
 from semcli.segmentation import evaluation
+from semcli.segmentation.config import load_model_config
 from semcli.segmentation.data import CocoSegmentation
 from semcli.segmentation.postprocess import Detections
 from semcli.segmentation.semantic import ground_truth_class_image
@@ -72,7 +73,9 @@ def test_eval_semantic_metrics_are_the_analytic_counts(
         return [Detections(labels[keep], scores[keep], boxes[keep], masks[keep])]
 
     monkeypatch.setattr(evaluation, "postprocess", fake_postprocess)
-    _, inference = evaluation.evaluate(torch.nn.Identity(), one_image_set, class_threshold=0.3)
+    model = torch.nn.Identity()
+    model.cfg = load_model_config("yolact_res2net_lite")  # no dense semantic head: the class image is the masks'
+    _, inference = evaluation.evaluate(model, one_image_set, class_threshold=0.3)
     semantic = evaluation.semantic_summary(inference, one_image_set.classes)
     # truth: person 200 px, ground 1000 - 100 = 900, background 900; predicted ground 750 - 50 = 700, all inside
     # the true ground, whose other 200 px are predicted background; the door (score 0.1) is not painted

@@ -23,6 +23,15 @@ SCHEDULE = typer.Option("cosine", "--schedule", help="cosine, step (x0.1 at --lr
 LR_STEPS = typer.Option("", "--lr-steps", help="Comma-separated epochs for the step schedule.")
 WARMUP = typer.Option(100, "--warmup-iters", min=0)
 SIZE = typer.Option(None, "--input-size", help="Override the model config's square input size.")
+SEMANTIC_CONVS = typer.Option(
+    None,
+    "--semantic-convs",
+    min=0,
+    help="Replace the semantic head: 0 YOLACT's auxiliary conv, N a dense head of N convs whose labels build-map uses.",
+)
+TRAINABLE = typer.Option(
+    "all", "--trainable", help="all, or semantic: only the semantic head, on the frozen model from --from."
+)
 PATIENCE = typer.Option(None, "--patience", help="Early stopping after this many epochs without improvement.")
 SEED = typer.Option(0, "--seed")
 DEVICE = typer.Option("cpu", "--device", help="cpu or cuda[:N] (AMP on CUDA).")
@@ -80,9 +89,12 @@ def _run(values: dict, *, resume: bool, dry_run: bool, export: Path | None, stop
         raise InputError(f"--data {config.data}: not a folder")
     trainer = Trainer(config, resume=resume, console=console)
     size = trainer.model_cfg.input_size
-    params, flops = count_parameters(trainer.model), 2 * count_macs(trainer.model, size)
+    params, flops = count_parameters(trainer.model, trainable_only=False), 2 * count_macs(trainer.model, size)
+    trained = count_parameters(trainer.model)
+    share = "" if trained == params else f" ({trained / 1e6:.2f} M trained)"
     console.print(
-        f"model {trainer.model_cfg.name}: {params / 1e6:.2f} M parameters, {flops / 1e9:.2f} GFLOPs at {size}x{size}, "
+        f"model {trainer.model_cfg.name}: {params / 1e6:.2f} M parameters{share}, {flops / 1e9:.2f} GFLOPs at "
+        f"{size}x{size}, "
         f"{len(trainer.classes)} classes, {len(trainer.train_set)} training images"
     )
     if dry_run:
@@ -109,6 +121,8 @@ def train_command(
     lr_steps: str = LR_STEPS,
     warmup_iters: int = WARMUP,
     input_size: int = SIZE,
+    semantic_convs: int = SEMANTIC_CONVS,
+    trainable: str = TRAINABLE,
     patience: int = PATIENCE,
     seed: int = SEED,
     device: str = DEVICE,

@@ -6,9 +6,9 @@ import torch
 from torch import Tensor, nn
 
 
-def count_parameters(model: nn.Module) -> int:
-    """Number of trainable parameters."""
-    return sum(p.numel() for p in model.parameters() if p.requires_grad)
+def count_parameters(model: nn.Module, *, trainable_only: bool = True) -> int:
+    """Number of parameters: the trainable ones, or all (a run that trains only part of the model)."""
+    return sum(p.numel() for p in model.parameters() if p.requires_grad or not trainable_only)
 
 
 def count_macs(model: nn.Module, input_size: int) -> int:

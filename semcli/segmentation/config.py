@@ -39,6 +39,17 @@ class LossConfig(_Strict):
     masks_to_train: int = Field(100, ge=1)
 
 
+class SemanticHeadConfig(_Strict):
+    """The semantic-segmentation head. ``convs`` 0 is YOLACT's: a 1x1 conv on P3 with per-class BCE that only
+    shapes the features in training. ``convs`` > 0 is a dense head (P3-P5, ``convs`` 3x3 convs of ``channels``,
+    softmax over background + classes at stride 4) whose labels build-map uses for every class not in
+    ``instance_classes``; those (countable objects) come from the instance masks, painted over it."""
+
+    convs: int = Field(0, ge=0)
+    channels: int = Field(64, ge=8)
+    instance_classes: tuple[str, ...] = ("person", "door")
+
+
 class ModelConfig(_Strict):
     """Everything that defines the network's shape (saved in checkpoints as ``model_config``)."""
 
@@ -56,6 +67,7 @@ class ModelConfig(_Strict):
     head_norm: Literal["none", "group"] = "none"
     """Normalisation of the FPN, prediction-head and protonet convs: "none" is YOLACT (a pretrained backbone);
     "group" (GroupNorm, 32 groups) lets a model trained from scratch learn its prototypes (ScratchDet)."""
+    semantic_head: SemanticHeadConfig = SemanticHeadConfig()
     loss: LossConfig = LossConfig()
 
 

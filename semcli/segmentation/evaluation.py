@@ -29,8 +29,9 @@ from semcli.atomic import atomic_path, write_json
 from semcli.config import SegmenterConfig
 from semcli.segmentation.data import CocoSegmentation
 from semcli.segmentation.postprocess import postprocess
-from semcli.segmentation.predictor import class_image_from_detections
+from semcli.segmentation.predictor import class_image
 from semcli.segmentation.semantic import confusion, ground_truth_class_image, semantic_metrics
+from semcli.segmentation.yolact import Yolact
 
 
 @dataclass
@@ -126,7 +127,7 @@ class Inference:
 
 @torch.no_grad()
 def run_inference(
-    model: torch.nn.Module,
+    model: Yolact,
     dataset: CocoSegmentation,
     *,
     score_threshold: float = 0.05,
@@ -139,7 +140,8 @@ def run_inference(
     """Predict every image of dataset (one at a time, eval mode); masks at the original image size.
 
     The first image is run warmup extra times untimed first, so timings exclude one-off start-up costs. The class
-    image is made as build-map's model segmenter makes it: detections above class_threshold, flattened by score.
+    image is made as build-map's model segmenter makes it (predictor.class_image), from detections above
+    class_threshold.
     """
     was_training = model.training
     model.eval()
@@ -166,7 +168,8 @@ def run_inference(
         size = (meta["height"], meta["width"])
         kept = postprocess(preds, [size], class_threshold, top_k, nms_iou)[0]
         truth = ground_truth_class_image(dataset.coco, meta["image_id"], dataset.labels)
-        out.confusion += confusion(truth, class_image_from_detections(kept, size), num_ids)
+        predicted = class_image(preds, kept, size, model.cfg, dataset.classes)
+        out.confusion += confusion(truth, predicted, num_ids)
     model.train(was_training)
     return out
 
@@ -188,9 +191,7 @@ def semantic_summary(inference: Inference, classes: list[str]) -> dict[str, Any]
     return semantic_metrics(matrix, classes)
 
 
-def evaluate(
-    model: torch.nn.Module, dataset: CocoSegmentation, **kwargs: Any
-) -> tuple[dict[str, ApMetrics], Inference]:
+def evaluate(model: Yolact, dataset: CocoSegmentation, **kwargs: Any) -> tuple[dict[str, ApMetrics], Inference]:
     """Mask ("segm") and box ("bbox") AP of a model on a data set, with the inference that produced them; per-class
     AP in the model's class order (None for classes without ground truth). The ground truth is checked first."""
     gt = dataset.ground_truth()

@@ -1,5 +1,6 @@
 """YOLACT's training loss: softmax class loss with 3:1 online hard-negative mining, smooth-L1 box loss, mask BCE
-of sigmoid(prototypes · coefficients) cropped by the GT box and normalised by its area, auxiliary semantic BCE."""
+of sigmoid(prototypes · coefficients) cropped by the GT box and normalised by its area, and the semantic head's
+per-class BCE (YOLACT's auxiliary head) or softmax cross-entropy over background + classes (the dense head)."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ from torch.nn import functional
 
 from semcli.segmentation.box_utils import box_region, match
 from semcli.segmentation.config import ModelConfig
+from semcli.segmentation.semantic_head import class_targets
 
 
 def hard_negatives(conf: Tensor, conf_t: Tensor, ratio: int) -> Tensor:
@@ -30,13 +32,19 @@ def downsample_masks(masks: Tensor, size: tuple[int, int]) -> Tensor:
 
 
 class YolactLoss(nn.Module):
-    """``forward(preds, targets)`` -> {"class", "box", "mask", "semantic", "total"} (see iface.md for shapes)."""
+    """``forward(preds, targets)`` -> {"class", "box", "mask", "semantic", "total"} (shapes: Yolact.forward;
+    targets as CocoSegmentation's). ``semantic_only``: just the semantic term (training the head alone)."""
 
-    def __init__(self, cfg: ModelConfig) -> None:
+    def __init__(self, cfg: ModelConfig, *, semantic_only: bool = False) -> None:
         super().__init__()
         self.p = cfg.loss
+        self.dense = cfg.semantic_head.convs > 0
+        self.semantic_only = semantic_only
 
     def forward(self, preds: dict[str, Tensor], targets: list[dict[str, Tensor]]) -> dict[str, Tensor]:
+        if self.semantic_only:
+            semantic = self._dense_loss(preds["segm"], targets) * self.p.semantic_weight
+            return {"semantic": semantic, "total": semantic}
         loc, conf, priors = preds["loc"], preds["conf"], preds["priors"].float()
         device = loc.device  # matching in float32 also under mixed precision
         matched = [
@@ -59,7 +67,8 @@ class YolactLoss(nn.Module):
             "mask": mask * self.p.mask_weight,
         }
         if "segm" in preds:
-            losses["semantic"] = self._semantic_loss(preds["segm"], targets) * self.p.semantic_weight
+            semantic = self._dense_loss if self.dense else self._semantic_loss
+            losses["semantic"] = semantic(preds["segm"], targets) * self.p.semantic_weight
         losses["total"] = sum(losses.values(), torch.zeros((), device=device))
         return losses
 
@@ -103,3 +112,11 @@ class YolactLoss(nn.Module):
                 size[0] * size[1]
             )
         return total / len(targets)
+
+    def _dense_loss(self, segm: Tensor, targets: list[dict[str, Tensor]]) -> Tensor:
+        """Mean per-pixel softmax cross-entropy of the dense head [B, C+1, h, w] against the GT class image."""
+        size = (segm.shape[-2], segm.shape[-1])
+        want = torch.stack(
+            [class_targets(t["masks"].to(segm.device), t["labels"].to(segm.device), size) for t in targets]
+        )
+        return functional.cross_entropy(segm.float(), want)

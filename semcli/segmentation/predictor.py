@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -12,16 +13,38 @@ from semcli.segmentation.checkpoint import load_checkpoint
 from semcli.segmentation.config import ModelConfig, model_config_from_dict
 from semcli.segmentation.postprocess import Detections, postprocess
 from semcli.segmentation.preprocess import to_tensor
+from semcli.segmentation.semantic_head import dense_class_image
 from semcli.segmentation.yolact import Yolact, build_model
 
 
-def class_image_from_detections(dets: Detections, shape: tuple[int, int]) -> np.ndarray:
-    """(H, W) uint8: class index + 1 under each instance mask, 0 elsewhere; the higher score wins where masks
-    overlap (instances are painted in increasing score order)."""
-    out = np.zeros(shape, dtype=np.uint8)
+def class_image_from_detections(
+    dets: Detections, shape: tuple[int, int], base: np.ndarray | None = None, labels: Iterable[int] | None = None
+) -> np.ndarray:
+    """(H, W) uint8: class index + 1 under each instance mask, over ``base`` (else 0); the higher score wins where
+    masks overlap (instances are painted in increasing score order); ``labels``: only instances of these classes."""
+    out = np.zeros(shape, dtype=np.uint8) if base is None else base.copy()
+    wanted = None if labels is None else set(labels)
     for i in np.argsort(dets.scores, kind="stable"):
-        out[dets.masks[i]] = dets.labels[i] + 1
+        if wanted is None or int(dets.labels[i]) in wanted:
+            out[dets.masks[i]] = dets.labels[i] + 1
     return out
+
+
+def class_image(
+    preds: dict[str, torch.Tensor],
+    dets: Detections,
+    shape: tuple[int, int],
+    cfg: ModelConfig,
+    classes: list[str],
+    batch_index: int = 0,
+) -> np.ndarray:
+    """The class image build-map uses: the instance masks alone, or with a dense semantic head its labels with the
+    masks of ``cfg.semantic_head.instance_classes`` painted over them."""
+    if not cfg.semantic_head.convs or "segm" not in preds:
+        return class_image_from_detections(dets, shape)
+    base = dense_class_image(preds["segm"][batch_index], shape).cpu().numpy()
+    things = [i for i, name in enumerate(classes) if name in cfg.semantic_head.instance_classes]
+    return class_image_from_detections(dets, shape, base, things)
 
 
 class Predictor:
@@ -49,14 +72,19 @@ class Predictor:
             raise InputError(f"checkpoint {path}: weights do not match its model_config ({first_line(exc)})") from exc
         return cls(model, cfg, classes, device, score_threshold)
 
-    def predict(self, rgb: np.ndarray) -> Detections:
-        """Instances above the score threshold, boxes and masks at the image's size."""
+    def _infer(self, rgb: np.ndarray) -> tuple[dict[str, torch.Tensor], Detections]:
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
             raise InputError(f"predictor: expected an (H, W, 3) uint8 RGB image, got {rgb.shape} {rgb.dtype}")
         with torch.inference_mode():
             preds = self.model(to_tensor(rgb, self.cfg.input_size).to(self.device))
-            return postprocess(preds, [rgb.shape[:2]], score_threshold=self.score_threshold)[0]
+            return preds, postprocess(preds, [rgb.shape[:2]], score_threshold=self.score_threshold)[0]
+
+    def predict(self, rgb: np.ndarray) -> Detections:
+        """Instances above the score threshold, boxes and masks at the image's size."""
+        return self._infer(rgb)[1]
 
     def class_image(self, rgb: np.ndarray) -> np.ndarray:
-        """(H, W) uint8 per-pixel class: index in ``classes`` + 1, 0 background."""
-        return class_image_from_detections(self.predict(rgb), rgb.shape[:2])
+        """(H, W) uint8 per-pixel class: index in ``classes`` + 1, 0 background (see ``class_image``)."""
+        preds, dets = self._infer(rgb)
+        with torch.inference_mode():
+            return class_image(preds, dets, rgb.shape[:2], self.cfg, self.classes)

@@ -35,7 +35,7 @@ from semcli.segmentation.check import check_split, report_table
 from semcli.segmentation.checkpoint import capture_rng, load_checkpoint, restore_rng, save_checkpoint
 from semcli.segmentation.config import ModelConfig, load_model_config, model_config_from_dict
 from semcli.segmentation.data import CocoSegmentation, available_splits, category_names, collate, load_coco, split_files
-from semcli.segmentation.evaluation import evaluate
+from semcli.segmentation.evaluation import evaluate, semantic_summary
 from semcli.segmentation.loss import YolactLoss
 from semcli.segmentation.split import check_leakage, manifest_of
 from semcli.segmentation.yolact import Yolact, build_model
@@ -60,6 +60,11 @@ class TrainConfig(BaseModel):
     init_from: Path | None = None
     """Start from this checkpoint's weights (class-specific head rows remapped when the class list differs)."""
     input_size: int | None = Field(None, ge=64)
+    semantic_convs: int | None = Field(None, ge=0)
+    """Replace the model's semantic head: 0 YOLACT's auxiliary conv, n > 0 a dense head of n convs (fresh weights)."""
+    trainable: Literal["all", "semantic"] = "all"
+    """semantic: train only the semantic head on a trained model (--from), the rest frozen; best.pt by validation
+    pixel accuracy of the class image."""
     epochs: int = Field(12, ge=1)
     batch_size: int = Field(8, ge=1)
     optimizer: Literal["sgd", "adamw"] = "sgd"
@@ -225,12 +230,27 @@ def resolve_classes(config: TrainConfig) -> list[str]:
     return category_names(load_coco(split_files(config.data, config.train_split).annotations))
 
 
-def model_from_checkpoint(path: Path, classes: list[str]) -> tuple[Yolact, ModelConfig]:
-    """A model with a checkpoint's weights, its class-specific rows remapped onto classes (finetuning)."""
+def with_semantic_convs(cfg: ModelConfig, convs: int | None) -> ModelConfig:
+    """The model config with its semantic head's conv count replaced (None: unchanged)."""
+    if convs is None or convs == cfg.semantic_head.convs:
+        return cfg
+    return cfg.model_copy(update={"semantic_head": cfg.semantic_head.model_copy(update={"convs": convs})})
+
+
+def model_from_checkpoint(
+    path: Path, classes: list[str], semantic_convs: int | None = None
+) -> tuple[Yolact, ModelConfig]:
+    """A model with a checkpoint's weights, its class-specific rows remapped onto classes (finetuning); with
+    ``semantic_convs`` another semantic head, fresh, and every other weight from the checkpoint."""
     state = load_checkpoint(path)
-    cfg = model_config_from_dict(state["model_config"], str(path))
+    saved = model_config_from_dict(state["model_config"], str(path))
+    cfg = with_semantic_convs(saved, semantic_convs)
     model = build_model(cfg, len(state["classes"]))
-    model.load_state_dict(state["model"])
+    if cfg is saved:
+        model.load_state_dict(state["model"])
+    else:
+        kept = {k: v for k, v in state["model"].items() if not k.startswith("semantic.")}
+        model.load_state_dict(kept, strict=False)
     if list(state["classes"]) != classes:
         model.remap_classes(list(state["classes"]), classes)
     return model, cfg
@@ -261,10 +281,17 @@ class Trainer:
             self.model_cfg = model_config_from_dict(state["model_config"], str(config.out / "last.pt"))
             model = build_model(self.model_cfg, len(self.classes))
         elif config.init_from is not None:
-            model, self.model_cfg = model_from_checkpoint(config.init_from, self.classes)
+            model, self.model_cfg = model_from_checkpoint(config.init_from, self.classes, config.semantic_convs)
         else:
-            self.model_cfg = load_model_config(config.model_name)
+            self.model_cfg = with_semantic_convs(load_model_config(config.model_name), config.semantic_convs)
             model = build_model(self.model_cfg, len(self.classes))
+        if config.trainable == "semantic":
+            if state is None and config.init_from is None:
+                raise InputError("--trainable semantic trains the semantic head of a trained model: give --from CKPT")
+            if not model.dense_semantic:
+                raise InputError("--trainable semantic needs a dense semantic head (--semantic-convs N, N > 0)")
+            for name, param in model.named_parameters():
+                param.requires_grad_(name.startswith("semantic."))
         if config.input_size and config.input_size != self.model_cfg.input_size:
             self.model_cfg = self.model_cfg.model_copy(update={"input_size": config.input_size})
             model.cfg = self.model_cfg
@@ -281,7 +308,7 @@ class Trainer:
         )
         if config.max_iters:
             self.iters_per_epoch = min(self.iters_per_epoch, config.max_iters)
-        self.criterion = YolactLoss(self.model_cfg)
+        self.criterion = YolactLoss(self.model_cfg, semantic_only=config.trainable == "semantic")
         self.optimizer = self._optimizer()
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, lr_factor(config, self.iters_per_epoch))
         self.amp = config.amp and self.device.type == "cuda"
@@ -305,9 +332,10 @@ class Trainer:
 
     def _optimizer(self) -> torch.optim.Optimizer:
         c = self.config
+        params = [p for p in self.model.parameters() if p.requires_grad]
         if c.optimizer == "adamw":
-            return torch.optim.AdamW(self.model.parameters(), lr=c.lr, weight_decay=c.weight_decay)
-        return torch.optim.SGD(self.model.parameters(), lr=c.lr, momentum=c.momentum, weight_decay=c.weight_decay)
+            return torch.optim.AdamW(params, lr=c.lr, weight_decay=c.weight_decay)
+        return torch.optim.SGD(params, lr=c.lr, momentum=c.momentum, weight_decay=c.weight_decay)
 
     def _restore(self, state: dict[str, Any]) -> None:
         self.model.load_state_dict(state["model"])
@@ -388,6 +416,9 @@ class Trainer:
         """One epoch over this rank's share of the train split; returns mean loss terms (averaged over ranks)."""
         c, net = self.config, self.ddp or self.model
         self.model.train()
+        if c.trainable == "semantic":  # the frozen part also keeps its BatchNorm statistics
+            self.model.eval()
+            self.model.semantic.train()
         self.train_set.set_epoch(self.epoch)
         order = epoch_order(len(self.train_set) * c.repeat, c.seed, self.epoch, self.dist)
         order = [i % len(self.train_set) for i in order]
@@ -445,19 +476,27 @@ class Trainer:
         return {k: float(v.detach()) for k, v in losses.items()}
 
     def validate(self) -> dict[str, float]:
-        """Mask and box AP on the validation split (empty without one)."""
+        """Mask and box AP and the class image's pixel accuracy on the validation split (empty without one)."""
         if self.val_set is None:
             return {}
-        metrics, _ = evaluate(self.model, self.val_set, device=str(self.device))
+        metrics, inference = evaluate(self.model, self.val_set, device=str(self.device))
         s, b = metrics["segm"], metrics["bbox"]
-        return {"mask_map": s.map, "mask_ap50": s.ap50, "mask_ap75": s.ap75, "box_map": b.map, "box_ap50": b.ap50}
+        pixel = semantic_summary(inference, self.classes)["pixel_accuracy"]
+        return {
+            "mask_map": s.map,
+            "mask_ap50": s.ap50,
+            "mask_ap75": s.ap75,
+            "box_map": b.map,
+            "box_ap50": b.ap50,
+            "pixel_accuracy": pixel,
+        }
 
     def epoch_table(self, last: int = 10) -> Table:
         """The per-epoch table of the last epochs: mean losses, validation AP in % (mask, box) and seconds."""
         table = Table(title="epochs (loss: training means; AP: validation, %)", padding=(0, 1))
         loss_keys = list(self.history[0]["losses"]) if self.history else []
         val_cols = {"mask_map": "mask mAP", "mask_ap50": "AP50", "mask_ap75": "AP75", "box_map": "box mAP"}
-        val_cols["box_ap50"] = "AP50"
+        val_cols.update(box_ap50="AP50", pixel_accuracy="pixel")
         for col in ["ep", "lr", *(LOSS_ABBREV.get(k, k) for k in loss_keys), *val_cols.values(), "s"]:
             table.add_column(col, justify="right")
         for h in self.history[-last:]:
@@ -472,8 +511,11 @@ class Trainer:
         return table
 
     def _selection_score(self, record: dict[str, Any]) -> float:
-        """Higher is better: validation mask mAP (plus a tie-breaking AP50 share), else the negative train loss."""
+        """Higher is better: validation mask mAP (plus a tie-breaking AP50 share), or the class image's pixel
+        accuracy when only the semantic head trains; else the negative train loss."""
         val = record.get("val")
+        if val and self.config.trainable == "semantic":
+            return val["pixel_accuracy"]
         if val:
             return val["mask_map"] + 1e-3 * val["mask_ap50"]
         return -record["losses"]["total"]

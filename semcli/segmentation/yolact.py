@@ -1,5 +1,6 @@
 """YOLACT: backbone -> FPN P3-P7 -> one shared prediction head (classes, box offsets, tanh mask coefficients per
-anchor) + a protonet on P3 (prototype masks) + a semantic-segmentation head used only by the auxiliary loss."""
+anchor) + a protonet on P3 (prototype masks) + a semantic-segmentation head: YOLACT's auxiliary one for the loss
+only, or a dense one whose stuff labels build-map uses (semantic_head.py)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from torch import Tensor, nn
 from semcli.segmentation.backbone import Backbone
 from semcli.segmentation.config import ModelConfig, scaled
 from semcli.segmentation.fpn import FPN, conv_norm
+from semcli.segmentation.semantic_head import DenseSemanticHead
 
 REFERENCE_SIZE = 550
 """YOLACT's anchor scales are given in pixels at this input size."""
@@ -90,7 +92,9 @@ def _remap_conv(old: nn.Conv2d, groups: int, sources: list[int | None]) -> nn.Co
 
 
 class Yolact(nn.Module):
-    """The full network; ``forward`` returns the dict documented in iface.md (``segm`` only in training)."""
+    """The full network; ``forward`` returns loc [B, A, 4], conf [B, A, C+1], coef [B, A, k], proto [B, h, w, k],
+    priors [A, 4] and ``segm``: the auxiliary head's per-class logits at P3 in training only, or the dense head's
+    C+1 logits at stride 4 always."""
 
     def __init__(self, cfg: ModelConfig, num_classes: int) -> None:
         super().__init__()
@@ -103,7 +107,12 @@ class Yolact(nn.Module):
             channels, num_classes, self.num_anchors, cfg.num_prototypes, cfg.head_convs, cfg.head_norm
         )
         self.protonet = make_protonet(channels, cfg.num_prototypes, cfg.proto_convs, cfg.head_norm)
-        self.semantic = nn.Conv2d(channels, num_classes, 1)
+        self.dense_semantic = cfg.semantic_head.convs > 0
+        self.semantic: nn.Module = (
+            DenseSemanticHead(channels, cfg.semantic_head, num_classes, cfg.head_norm)
+            if self.dense_semantic
+            else nn.Conv2d(channels, num_classes, 1)
+        )
         self._priors: dict[tuple[tuple[tuple[int, int], ...], torch.device], Tensor] = {}
 
     def priors(self, feature_sizes: list[tuple[int, int]], device: torch.device) -> Tensor:
@@ -124,7 +133,9 @@ class Yolact(nn.Module):
             "proto": self.protonet(pyramid[0]).permute(0, 2, 3, 1).contiguous(),
             "priors": self.priors([tuple(p.shape[-2:]) for p in pyramid], images.device),
         }
-        if self.training:
+        if self.dense_semantic:
+            preds["segm"] = self.semantic(pyramid)
+        elif self.training:
             preds["segm"] = self.semantic(pyramid[0])
         return preds
 
@@ -137,7 +148,12 @@ class Yolact(nn.Module):
         self.head.conf = _remap_conv(
             self.head.conf, self.num_anchors, [0, *(None if k is None else k + 1 for k in kept)]
         )
-        self.semantic = _remap_conv(self.semantic, 1, kept)
+        if isinstance(self.semantic, DenseSemanticHead):
+            self.semantic.classify = _remap_conv(
+                self.semantic.classify, 1, [0, *(None if k is None else k + 1 for k in kept)]
+            )
+        else:
+            self.semantic = _remap_conv(self.semantic, 1, kept)
         self.num_classes = len(new_names)
 
 

@@ -1,0 +1,174 @@
+"""The dense semantic head (semantic_head.py): its shapes, its targets against the evaluator's ground truth, the class
+image it makes with the instance masks, and training it alone on a frozen model (--trainable semantic)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from seg_shapes import write_split, write_tiny_model_config
+from typer.testing import CliRunner
+
+from semcli.classes import SEGMENTATION_CLASSES
+from semcli.cli import app
+from semcli.errors import InputError
+from semcli.segmentation.checkpoint import load_checkpoint, save_checkpoint
+from semcli.segmentation.config import load_model_config
+from semcli.segmentation.data import CocoSegmentation
+from semcli.segmentation.postprocess import Detections
+from semcli.segmentation.predictor import class_image
+from semcli.segmentation.semantic import ground_truth_class_image
+from semcli.segmentation.semantic_head import class_targets
+from semcli.segmentation.trainer import TrainConfig, Trainer, with_semantic_convs
+from semcli.segmentation.yolact import build_model
+
+CLASSES = list(SEGMENTATION_CLASSES)
+
+
+@pytest.fixture(autouse=True)
+def _one_thread() -> None:
+    torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def tiny_yaml(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return write_tiny_model_config(tmp_path_factory.mktemp("cfg") / "tiny.yaml")
+
+
+def test_dense_head_gives_background_and_class_logits_at_stride_4_in_eval_too() -> None:
+    cfg = with_semantic_convs(load_model_config("yolact_res2net_lite"), 2)
+    model = build_model(cfg, num_classes=4)
+    with torch.no_grad():
+        for mode in (model.train(), model.eval()):
+            assert mode(torch.zeros(2, 3, 128, 128))["segm"].shape == (2, 5, 32, 32)
+
+
+def test_remap_classes_keeps_the_dense_heads_background_and_shared_rows() -> None:
+    torch.manual_seed(0)
+    model = build_model(with_semantic_convs(load_model_config("yolact_res2net_lite"), 1), 4)
+    old = model.semantic.classify.weight.detach().clone()
+    model.remap_classes(CLASSES, ["car", "person"])
+    new = model.semantic.classify.weight.detach()
+    assert new.shape[0] == 3
+    assert torch.equal(new[0], old[0]) and torch.equal(new[2], old[CLASSES.index("person") + 1])
+    assert not any(torch.equal(new[1], old[j]) for j in range(5))
+
+
+def test_class_targets_match_the_evaluators_ground_truth(tmp_path: Path) -> None:
+    """The training target of the dense head is the class image `semcli eval` scores against (overlaps included)."""
+    write_split(tmp_path, "train", 3, seed=4, objects=(3, 4))
+    data = CocoSegmentation(tmp_path, "train", CLASSES, 96, train=False)
+    for index in range(len(data)):
+        _, target, meta = data[index]
+        truth = ground_truth_class_image(data.coco, meta["image_id"], data.labels)
+        ours = class_targets(target["masks"], target["labels"], (96, 96)).numpy()
+        assert np.array_equal(ours, truth), index  # the split's images are 96 px: no resampling
+
+
+def test_class_targets_downsample_by_nearest_pixel_centres() -> None:
+    masks = torch.zeros(2, 8, 8)
+    masks[0, :, :4] = 1  # class 1 on the left half
+    masks[1, 4:, 2:] = 1  # class 3 in the lower right, over it
+    ids = class_targets(masks, torch.tensor([1, 3]), (4, 4))
+    expected = torch.zeros(4, 4, dtype=torch.long)  # output pixel j samples input pixel 2j + 1
+    expected[:, :2] = 2
+    expected[2:, 1:] = 4
+    assert torch.equal(ids, expected)
+
+
+def test_class_image_takes_stuff_from_the_dense_head_and_things_from_the_masks() -> None:
+    """ground/stairs from the head; person and door masks painted over it; a ground mask does not overrule it."""
+    cfg = with_semantic_convs(load_model_config("yolact_res2net_lite"), 1)
+    logits = torch.full((1, 5, 4, 6), -5.0)
+    logits[0, 1, :2] = 5.0  # ground on top
+    logits[0, 2, 2:] = 5.0  # stairs below
+    masks = np.zeros((2, 4, 6), dtype=bool)
+    masks[0, 1:3, 1:3] = True  # person
+    masks[1, 2:, 4:] = True  # ground (an instance): not a thing, ignored
+    dets = Detections(np.array([2, 0]), np.array([0.9, 0.8], np.float32), np.zeros((2, 4), np.float32), masks)
+    out = class_image({"segm": logits}, dets, (4, 6), cfg, CLASSES)
+    expected = np.array([[1] * 6, [1, 3, 3, 1, 1, 1], [2, 3, 3, 2, 2, 2], [2] * 6], dtype=np.uint8)
+    assert np.array_equal(out, expected)
+    plain = class_image({}, dets, (4, 6), load_model_config("yolact_res2net_lite"), CLASSES)
+    assert plain[0, 0] == 0 and plain[2, 4] == 1  # no dense head: the masks alone
+
+
+def _checkpoint(tiny_yaml: Path, path: Path) -> dict[str, torch.Tensor]:
+    torch.manual_seed(1)
+    cfg = load_model_config(tiny_yaml)
+    model = build_model(cfg, len(CLASSES))
+    save_checkpoint(path, {"model": model.state_dict(), "model_config": cfg.model_dump(), "classes": CLASSES})
+    return model.state_dict()
+
+
+def _run(data: Path, out: Path, **kw: object) -> Trainer:
+    base = {"data": data, "out": out, "batch_size": 4, "seed": 5, "check_data": False, "optimizer": "adamw"}
+    base.update(epochs=4, repeat=40, lr=5e-3, weight_decay=0.0, warmup_iters=10, augment=False, grad_clip=None)
+    trainer = Trainer(TrainConfig.model_validate({**base, **kw}))
+    trainer.fit()
+    return trainer
+
+
+@pytest.fixture(scope="module")
+def joint(tmp_path_factory: pytest.TempPathFactory, tiny_yaml: Path) -> Path:
+    """A tiny model with a dense head trained on four images (all weights): its run folder."""
+    root = tmp_path_factory.mktemp("joint")
+    write_split(root / "data", "train", 4, seed=3)
+    _run(root / "data", root / "run", model_name=str(tiny_yaml), semantic_convs=2, val_split=None)
+    return root
+
+
+def test_a_dense_head_trained_with_the_model_learns_the_class_images(joint: Path) -> None:
+    """Scored by `semcli eval` on the training images: the class image build-map would use is almost all right."""
+    run, data = joint / "run", joint / "data"
+    result = CliRunner().invoke(app, ["eval", "--model", str(run / "best.pt"), "--data", str(data), "--split", "train"])
+    assert result.exit_code == 0, result.output
+    semantic = json.loads((run / "eval_train" / "metrics.json").read_text())["semantic"]
+    truth = CocoSegmentation(data, "train", CLASSES, 96, train=False)
+    background = np.mean([np.mean(ground_truth_class_image(truth.coco, i, truth.labels) == 0) for i in truth.coco.imgs])
+    assert background < 0.8 and semantic["pixel_accuracy"] >= 0.9, (background, semantic)
+
+
+def test_training_the_semantic_head_alone_keeps_the_model_and_picks_by_pixel_accuracy(
+    joint: Path, tmp_path: Path
+) -> None:
+    """--trainable semantic with a new head on the trained model: every other weight (BatchNorm statistics too)
+    stays the checkpoint's, best.pt is the epoch of best validation pixel accuracy, and the head learns."""
+    data = joint / "data"
+    shutil.copytree(data, tmp_path / "data")
+    shutil.copy(data / "annotations" / "instances_train.json", tmp_path / "data" / "annotations" / "instances_val.json")
+    shutil.copytree(data / "train", tmp_path / "data" / "val")  # validation on the same images: the head must fit
+    old = load_checkpoint(joint / "run" / "best.pt")
+    trainer = _run(
+        tmp_path / "data", tmp_path / "run", init_from=joint / "run" / "best.pt", semantic_convs=3, trainable="semantic"
+    )
+    state = load_checkpoint(tmp_path / "run" / "last.pt", for_resume=True)
+    assert state["model_config"]["semantic_head"]["convs"] == 3
+    for name, tensor in old["model"].items():
+        if not name.startswith("semantic."):
+            torch.testing.assert_close(state["model"][name], tensor, rtol=0, atol=0, msg=name)
+    pixel = [h["val"]["pixel_accuracy"] for h in trainer.history]
+    assert load_checkpoint(tmp_path / "run" / "best.pt")["epoch"] == int(np.argmax(pixel)) + 1
+    assert max(pixel) >= 0.9, pixel
+
+
+def test_the_train_command_reports_the_trained_share(joint: Path, tmp_path: Path) -> None:
+    run = joint / "run" / "best.pt"
+    args = ["train", "--data", str(joint / "data"), "--out", str(tmp_path), "--from", str(run), "--dry-run"]
+    result = CliRunner().invoke(app, [*args, "--semantic-convs", "1", "--trainable", "semantic"])
+    assert result.exit_code == 0, result.output
+    assert " M trained)" in result.output
+
+
+def test_trainable_semantic_needs_a_trained_model_and_a_dense_head(tiny_yaml: Path, tmp_path: Path) -> None:
+    write_split(tmp_path / "data", "train", 2, seed=1)
+    base = {"data": tmp_path / "data", "out": tmp_path / "run", "check_data": False, "trainable": "semantic"}
+    with pytest.raises(InputError, match="--from"):
+        Trainer(TrainConfig.model_validate({**base, "model_name": str(tiny_yaml), "semantic_convs": 2}))
+    _checkpoint(tiny_yaml, tmp_path / "old.pt")
+    with pytest.raises(InputError, match="--semantic-convs"):
+        Trainer(TrainConfig.model_validate({**base, "init_from": tmp_path / "old.pt"}))
