@@ -22,7 +22,7 @@ from semcli.segmentation.data import CocoSegmentation
 from semcli.segmentation.postprocess import Detections
 from semcli.segmentation.predictor import class_image
 from semcli.segmentation.semantic import ground_truth_class_image
-from semcli.segmentation.semantic_head import class_targets
+from semcli.segmentation.semantic_head import class_targets, dense_class_image
 from semcli.segmentation.trainer import TrainConfig, Trainer, with_semantic_convs
 from semcli.segmentation.yolact import build_model
 
@@ -172,3 +172,13 @@ def test_trainable_semantic_needs_a_trained_model_and_a_dense_head(tiny_yaml: Pa
     _checkpoint(tiny_yaml, tmp_path / "old.pt")
     with pytest.raises(InputError, match="--semantic-convs"):
         Trainer(TrainConfig.model_validate({**base, "init_from": tmp_path / "old.pt"}))
+
+
+def test_dense_class_image_is_the_argmax_of_torchs_bilinear_resize() -> None:
+    """OpenCV's channels-last resize (the fast path) against torch's align_corners=False interpolation."""
+    torch.manual_seed(3)
+    logits = torch.randn(5, 20, 20)
+    ours = dense_class_image(logits, (37, 53))
+    up = torch.nn.functional.interpolate(logits[None], size=(37, 53), mode="bilinear", align_corners=False)[0]
+    assert ours.dtype == np.uint8 and ours.shape == (37, 53)
+    assert np.mean(ours == up.argmax(dim=0).numpy()) > 0.999

@@ -42,7 +42,8 @@ def _class_lut(names: list[str] | tuple[str, ...]) -> np.ndarray:
 
 
 class ModelSegmenter:
-    """The trained YOLACT model (semcli.segmentation.predictor): instance masks flattened to a class image."""
+    """The trained YOLACT model (semcli.segmentation.predictor): its class image, the instance masks flattened by
+    score or, with a dense semantic head, its labels with the person and door masks over them."""
 
     def __init__(self, checkpoint: Path, score_threshold: float) -> None:
         if not Path(checkpoint).is_file():

@@ -36,13 +36,12 @@ def class_image(
     shape: tuple[int, int],
     cfg: ModelConfig,
     classes: list[str],
-    batch_index: int = 0,
 ) -> np.ndarray:
-    """The class image build-map uses: the instance masks alone, or with a dense semantic head its labels with the
-    masks of ``cfg.semantic_head.instance_classes`` painted over them."""
+    """The class image build-map uses, of the batch's first image: the instance masks alone, or with a dense
+    semantic head its labels with the masks of ``cfg.semantic_head.instance_classes`` painted over them."""
     if not cfg.semantic_head.convs or "segm" not in preds:
         return class_image_from_detections(dets, shape)
-    base = dense_class_image(preds["segm"][batch_index], shape).cpu().numpy()
+    base = dense_class_image(preds["segm"][0], shape)
     things = [i for i, name in enumerate(classes) if name in cfg.semantic_head.instance_classes]
     return class_image_from_detections(dets, shape, base, things)
 

@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import cv2
+import numpy as np
 import torch
 from torch import Tensor, nn
 from torch.nn import functional
@@ -48,8 +50,10 @@ def class_targets(masks: Tensor, labels: Tensor, size: tuple[int, int]) -> Tenso
     return functional.interpolate(ids[None, None].float(), size=size, mode="nearest-exact")[0, 0].long()
 
 
-def dense_class_image(logits: Tensor, shape: tuple[int, int]) -> Tensor:
+def dense_class_image(logits: Tensor, shape: tuple[int, int]) -> np.ndarray:
     """(H, W) uint8 argmax of one image's logits [C+1, h, w] bilinearly resized to the image (the network input is
-    the image stretched to a square, so a plain resize maps it back)."""
-    up = functional.interpolate(logits[None].float(), size=shape, mode="bilinear", align_corners=False)[0]
-    return up.argmax(dim=0).to(torch.uint8)
+    the image stretched to a square, so a plain resize maps it back). OpenCV's resize (half-pixel centres, as
+    torch's align_corners=False) on channels-last logits: 848x480 in a few ms, where torch's takes ~75 ms."""
+    channels_last = np.ascontiguousarray(logits.float().permute(1, 2, 0).cpu().numpy())
+    up = cv2.resize(channels_last, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
+    return up.reshape(shape[0], shape[1], -1).argmax(axis=2).astype(np.uint8)

@@ -172,7 +172,8 @@ def epoch_order(n: int, seed: int, epoch: int, dist_info: DistInfo) -> list[int]
 
 
 def plot_curves(history: list[dict[str, Any]], iter_losses: list[float], out: Path) -> None:
-    """loss.png (per-iteration total and per-epoch loss terms) and map.png (validation mAP / AP50 per epoch)."""
+    """loss.png (per-iteration total and per-epoch loss terms) and map.png (validation mAP / AP50 and the class
+    image's pixel accuracy per epoch)."""
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
     ax1.plot(np.arange(1, len(iter_losses) + 1), iter_losses, lw=0.6, alpha=0.6, label="total (per iteration)")
     ax1.set(xlabel="iteration", ylabel="loss", title="training loss", yscale="log")
@@ -187,11 +188,12 @@ def plot_curves(history: list[dict[str, Any]], iter_losses: list[float], out: Pa
         fig.savefig(tmp, format="png", dpi=100)
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(6, 4))
-    for key, label in (("mask_map", "mask mAP"), ("mask_ap50", "mask AP50"), ("box_map", "box mAP")):
+    curves = (("mask_map", "mask mAP"), ("mask_ap50", "mask AP50"), ("box_map", "box mAP"))
+    for key, label in (*curves, ("pixel_accuracy", "class-image pixel accuracy")):
         points = [(h["epoch"], h["val"][key]) for h in history if key in h.get("val", {})]
         if points:
             ax.plot(*zip(*points, strict=True), marker="o", label=label)
-    ax.set(xlabel="epoch", ylabel="AP", title="validation", ylim=(0, 1))
+    ax.set(xlabel="epoch", ylabel="AP, accuracy", title="validation", ylim=(0, 1))
     ax.grid(alpha=0.3)
     if ax.get_legend_handles_labels()[0]:  # no validation yet (e.g. training without a val split): no legend
         ax.legend(fontsize=8)
