@@ -44,31 +44,31 @@ noisy_session:                    # mapped with --set fusion.registration=true (
 # The shipped segmenter (issue 8), checked by tests/test_segmenter_regression.py. The issue's quality targets are
 # NOT met yet and are not these bars: test split mask mAP >= 35%, AP50 >= 65%, per-pixel semantic accuracy >= 92%;
 # `make demo` semantic cell accuracy >= 90%, IoU stairs >= 85%, ground >= 90%, person/door >= 50%
-# (sample_data/README.md records where the training run stands). What the bars below hold is the one job the
-# lite model does today, finding the floor (and some of the stairs), measured against references that do not come
-# from the model:
+# (sample_data/README.md records where the training run stands). What the bars below hold is what the lite model
+# with its dense semantic head does today, finding the floor and a good part of the stairs, measured against
+# references that do not come from the model:
 # - unseen_scenes: `semcli synth --dataset D --seed 7 --split 0,0,60` (wide domain, scenes never in training,
 #   which used seed 2), `semcli eval --model sample_data/segmenter.pt --data D --split test`. Labelling every
 #   pixel ground scores pixel accuracy 0.485 and ground IoU 0.485 there (README, "Segmentation", gives the
-#   command): the bars ask a clear margin over that.
-#   Mask/box mAP bars only say "detects instances at all" (an untrained model scores 0); the stairs IoU bar says
-#   "labels stairs at all" (a floor finder, as every model before the fifth session's, scores 0).
+#   command): the bars ask a clear margin over that (pixel accuracy 0.65; the instance masks alone, the model
+#   shipped before the dense head, scored 0.764). Mask/box mAP bars only say "detects instances at all" (an
+#   untrained model scores 0); stairs IoU >= 0.2 says "labels a good part of the stairs" (a floor finder, as every
+#   model before the fifth session's, scores 0).
 # - demo_map: `semcli build-map` on the sample session (make demo), scored against its ground-truth class grid.
-#   Ground IoU >= 0.6: most of the floor is labelled ground; stairs IoU >= 0.1: part of the staircase is labelled
-#   stairs. Cell accuracy is below what labelling every cell ground would score (0.855, command in README: the
-#   floor dominates the scene), because cells the model's masks cover only in part become obstacle (a pixel
-#   without a mask is obstacle evidence): the bar is a floor, not a quality claim.
+#   Ground IoU >= 0.65: most of the floor is labelled ground; stairs IoU >= 0.3: a good part of the staircase is
+#   labelled stairs. Cell accuracy 0.7 is below what labelling every cell ground would score (0.855, command in
+#   README: the floor dominates the scene): the bar is a floor, not a quality claim.
 segmenter:
   checkpoint: sample_data/segmenter.pt
   test_set: {seed: 7, images: 60}
   unseen_scenes:
-    pixel_accuracy: 0.58
-    ground_iou: 0.58
-    stairs_iou: 0.05
+    pixel_accuracy: 0.65
+    ground_iou: 0.65
+    stairs_iou: 0.2
     mask_map: 0.01
     box_map: 0.02
   demo_map:
-    semantic_cell_accuracy: 0.55
-    ground_iou: 0.6
-    stairs_iou: 0.1
-    segmenter_pixel_accuracy: 0.55
+    semantic_cell_accuracy: 0.7
+    ground_iou: 0.65
+    stairs_iou: 0.3
+    segmenter_pixel_accuracy: 0.65

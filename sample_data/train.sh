@@ -6,7 +6,8 @@
 # the schedule of --epochs), so replaying the stages gives the same run, epoch for epoch (runs/shipped/results.csv's
 # lr column). Fourth session: 28 epochs in one cosine, then 60 (to 36; the fifth session went on to 60, the
 # best epoch then was 52), then 100 (fifth session to 73, sixth on to 100; the shipped model is its epoch 91). A stage already done (its epoch in
-# last.pt) is skipped, so the script also continues a stopped run. Run it in the background, niced, e.g.
+# last.pt) is skipped, so the script also continues a stopped run; then the semantic head (below). Run it in the
+# background, niced, e.g.
 #   nohup setsid nice -n 19 bash sample_data/train.sh > runs/train_job.log 2>&1 &
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -17,7 +18,7 @@ RUN=runs/shipped
 if [ ! -f runs/wide3500/annotations/instances_test.json ]; then
   "$SEMCLI" synth --dataset runs/wide3500 --seed 2 --split 3200,150,150
 fi
-done_epochs() {  # the last finished epoch in the run folder (0 when there is none)
+done_epochs() {  # the last finished epoch in the run folder $RUN (0 when there is none)
   [ -f "$RUN/last.pt" ] || { echo 0; return; }
   "$PY" -c "import sys, torch; print(torch.load(sys.argv[1], map_location='cpu', weights_only=False)['epoch'])" "$RUN/last.pt"
 }
@@ -34,7 +35,19 @@ for stage in $STAGES; do
     "$SEMCLI" train --data runs/wide3500 --out "$RUN" --resume --epochs "$epochs" --stop-after "$stop"
   fi
 done
+# Seventh session: the dense semantic head, trained alone on the frozen best epoch above (10 epochs, one cosine,
+# no augmentation: it beat the same run with augmentation on validation, 76.7 against 75.8%); its best validation
+# epoch (pixel accuracy of the class image) is the shipped model: cp runs/semantic/export.pt sample_data/segmenter.pt
+SEM=runs/semantic
+if [ "$(RUN=$SEM done_epochs)" -lt 10 ]; then
+  if [ ! -f "$SEM/last.pt" ]; then
+    "$SEMCLI" train --data runs/wide3500 --out "$SEM" --no-augment --from "$RUN/best.pt" --semantic-convs 3 --trainable semantic \
+      --epochs 10 --batch-size 16 --optimizer adamw --lr 0.002 --warmup-iters 100 --threads 2
+  else
+    "$SEMCLI" train --data runs/wide3500 --out "$SEM" --resume
+  fi
+fi
 "$PY" -c "
 from pathlib import Path
 from semcli.segmentation.checkpoint import export_weights
-print('exported epoch', export_weights(Path('$RUN/best.pt'), Path('$RUN/export.pt'))['epoch'], 'to $RUN/export.pt')"
+print('exported epoch', export_weights(Path('$SEM/best.pt'), Path('$SEM/export.pt'))['epoch'], 'to $SEM/export.pt')"
