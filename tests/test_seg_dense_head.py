@@ -43,8 +43,8 @@ def test_dense_head_gives_background_and_class_logits_at_stride_4_in_eval_too() 
     cfg = with_semantic_convs(load_model_config("yolact_res2net_lite"), 2)
     model = build_model(cfg, num_classes=4)
     with torch.no_grad():
-        for mode in (model.train(), model.eval()):
-            assert mode(torch.zeros(2, 3, 128, 128))["segm"].shape == (2, 5, 32, 32)
+        for training in (True, False):
+            assert model.train(training)(torch.zeros(2, 3, 128, 128))["segm"].shape == (2, 5, 32, 32)
 
 
 def test_remap_classes_keeps_the_dense_heads_background_and_shared_rows() -> None:
@@ -97,12 +97,11 @@ def test_class_image_takes_stuff_from_the_dense_head_and_things_from_the_masks()
     assert plain[0, 0] == 0 and plain[2, 4] == 1  # no dense head: the masks alone
 
 
-def _checkpoint(tiny_yaml: Path, path: Path) -> dict[str, torch.Tensor]:
+def _checkpoint(tiny_yaml: Path, path: Path, classes: list[str] = CLASSES) -> None:
     torch.manual_seed(1)
     cfg = load_model_config(tiny_yaml)
-    model = build_model(cfg, len(CLASSES))
-    save_checkpoint(path, {"model": model.state_dict(), "model_config": cfg.model_dump(), "classes": CLASSES})
-    return model.state_dict()
+    model = build_model(cfg, len(classes))
+    save_checkpoint(path, {"model": model.state_dict(), "model_config": cfg.model_dump(), "classes": classes})
 
 
 def _run(data: Path, out: Path, **kw: object) -> Trainer:
@@ -172,6 +171,14 @@ def test_trainable_semantic_needs_a_trained_model_and_a_dense_head(tiny_yaml: Pa
     _checkpoint(tiny_yaml, tmp_path / "old.pt")
     with pytest.raises(InputError, match="--semantic-convs"):
         Trainer(TrainConfig.model_validate({**base, "init_from": tmp_path / "old.pt"}))
+    _checkpoint(tiny_yaml, tmp_path / "coco.pt", ["car", "person"])  # new classes' rows would stay random, frozen
+    with pytest.raises(InputError, match="classes must be"):
+        Trainer(TrainConfig.model_validate({**base, "init_from": tmp_path / "coco.pt", "semantic_convs": 2}))
+    state = load_checkpoint(tmp_path / "old.pt")
+    state["model"] = {k: v for k, v in state["model"].items() if not k.startswith("fpn.")}  # a damaged checkpoint
+    save_checkpoint(tmp_path / "damaged.pt", state)
+    with pytest.raises(InputError, match=r"damaged\.pt: weights do not match"):
+        Trainer(TrainConfig.model_validate({**base, "init_from": tmp_path / "damaged.pt", "semantic_convs": 2}))
 
 
 def test_dense_class_image_is_the_argmax_of_torchs_bilinear_resize() -> None:

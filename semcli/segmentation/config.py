@@ -42,8 +42,8 @@ class LossConfig(_Strict):
 class SemanticHeadConfig(_Strict):
     """The semantic-segmentation head. ``convs`` 0 is YOLACT's: a 1x1 conv on P3 with per-class BCE that only
     shapes the features in training. ``convs`` > 0 is a dense head (P3-P5, ``convs`` 3x3 convs of ``channels``,
-    softmax over background + classes at stride 4) whose labels build-map uses for every class not in
-    ``instance_classes``; those (countable objects) come from the instance masks, painted over it."""
+    softmax over background + classes at stride 4) whose per-pixel labels make build-map's class image, with the
+    instance masks of ``instance_classes`` (countable objects) painted over them."""
 
     convs: int = Field(0, ge=0)
     channels: int = Field(64, ge=8)

@@ -41,7 +41,8 @@ class DenseSemanticHead(nn.Module):
 
 def class_targets(masks: Tensor, labels: Tensor, size: tuple[int, int]) -> Tensor:
     """(h, w) int64 class ids (0 background, label + 1) of one image's GT masks [N, S, S] at ``size``: where masks
-    overlap the later one wins (annotation order, as semantic.ground_truth_class_image), nearest sampling."""
+    overlap the later one wins (the data set's annotation order; semantic.ground_truth_class_image sorts by id, the
+    same order in files semcli writes), nearest sampling."""
     if masks.shape[0] == 0:
         return torch.zeros(size, dtype=torch.long, device=masks.device)
     order = torch.arange(1, masks.shape[0] + 1, device=masks.device).view(-1, 1, 1)

@@ -61,7 +61,8 @@ class TrainConfig(BaseModel):
     """Start from this checkpoint's weights (class-specific head rows remapped when the class list differs)."""
     input_size: int | None = Field(None, ge=64)
     semantic_convs: int | None = Field(None, ge=0)
-    """Replace the model's semantic head: 0 YOLACT's auxiliary conv, n > 0 a dense head of n convs (fresh weights)."""
+    """The model's semantic head: 0 YOLACT's auxiliary conv, n > 0 a dense head of n convs; a count other than the
+    checkpoint's replaces its head with a fresh one."""
     trainable: Literal["all", "semantic"] = "all"
     """semantic: train only the semantic head on a trained model (--from), the rest frozen; best.pt by validation
     pixel accuracy of the class image."""
@@ -242,8 +243,9 @@ def with_semantic_convs(cfg: ModelConfig, convs: int | None) -> ModelConfig:
 def model_from_checkpoint(
     path: Path, classes: list[str], semantic_convs: int | None = None
 ) -> tuple[Yolact, ModelConfig]:
-    """A model with a checkpoint's weights, its class-specific rows remapped onto classes (finetuning); with
-    ``semantic_convs`` another semantic head, fresh, and every other weight from the checkpoint."""
+    """A model with a checkpoint's weights, its class-specific rows remapped onto classes (finetuning); with a
+    ``semantic_convs`` other than the checkpoint's, a fresh semantic head of that size and every other weight from
+    the checkpoint (InputError when the checkpoint lacks any of them)."""
     state = load_checkpoint(path)
     saved = model_config_from_dict(state["model_config"], str(path))
     cfg = with_semantic_convs(saved, semantic_convs)
@@ -252,7 +254,10 @@ def model_from_checkpoint(
         model.load_state_dict(state["model"])
     else:
         kept = {k: v for k, v in state["model"].items() if not k.startswith("semantic.")}
-        model.load_state_dict(kept, strict=False)
+        missing, unexpected = model.load_state_dict(kept, strict=False)
+        lacking = [k for k in missing if not k.startswith("semantic.")] + list(unexpected)
+        if lacking:
+            raise InputError(f"{path}: weights do not match its model_config ({', '.join(lacking[:3])})")
     if list(state["classes"]) != classes:
         model.remap_classes(list(state["classes"]), classes)
     return model, cfg
@@ -292,6 +297,11 @@ class Trainer:
                 raise InputError("--trainable semantic trains the semantic head of a trained model: give --from CKPT")
             if not model.dense_semantic:
                 raise InputError("--trainable semantic needs a dense semantic head (--semantic-convs N, N > 0)")
+            if state is None and list(load_checkpoint(config.init_from)["classes"]) != self.classes:
+                raise InputError(
+                    f"--trainable semantic keeps every other weight of --from {config.init_from}: its classes must be "
+                    f"the run's ({', '.join(self.classes)})"
+                )
             for name, param in model.named_parameters():
                 param.requires_grad_(name.startswith("semantic."))
         if config.input_size and config.input_size != self.model_cfg.input_size:
