@@ -38,11 +38,11 @@ done
 # Seventh session: the dense semantic head, trained alone on the frozen best epoch above (10 epochs, one cosine,
 # no augmentation: it beat the same run with augmentation on validation, 76.7 against 75.8%); its best validation
 # epoch (pixel accuracy of the class image) is the shipped model: cp runs/semantic/export.pt sample_data/segmenter.pt
-SEM=runs/semantic
-if [ "$(RUN=$SEM done_epochs)" -lt 10 ]; then
+SEM=runs/semantic SEM_EPOCHS=10
+if [ "$(RUN=$SEM done_epochs)" -lt "$SEM_EPOCHS" ]; then
   if [ ! -f "$SEM/last.pt" ]; then
     "$SEMCLI" train --data runs/wide3500 --out "$SEM" --no-augment --from "$RUN/best.pt" --semantic-convs 3 --trainable semantic \
-      --epochs 10 --batch-size 16 --optimizer adamw --lr 0.002 --warmup-iters 100 --threads 2
+      --epochs "$SEM_EPOCHS" --batch-size 16 --optimizer adamw --lr 0.002 --warmup-iters 100 --threads 2
   else
     "$SEMCLI" train --data runs/wide3500 --out "$SEM" --resume
   fi

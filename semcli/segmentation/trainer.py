@@ -189,8 +189,12 @@ def plot_curves(history: list[dict[str, Any]], iter_losses: list[float], out: Pa
         fig.savefig(tmp, format="png", dpi=100)
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(6, 4))
-    curves = (("mask_map", "mask mAP"), ("mask_ap50", "mask AP50"), ("box_map", "box mAP"))
-    for key, label in (*curves, ("pixel_accuracy", "class-image pixel accuracy")):
+    for key, label in (
+        ("mask_map", "mask mAP"),
+        ("mask_ap50", "mask AP50"),
+        ("box_map", "box mAP"),
+        ("pixel_accuracy", "class-image pixel accuracy"),
+    ):
         points = [(h["epoch"], h["val"][key]) for h in history if key in h.get("val", {})]
         if points:
             ax.plot(*zip(*points, strict=True), marker="o", label=label)
@@ -241,12 +245,18 @@ def with_semantic_convs(cfg: ModelConfig, convs: int | None) -> ModelConfig:
 
 
 def model_from_checkpoint(
-    path: Path, classes: list[str], semantic_convs: int | None = None
+    path: Path, classes: list[str], semantic_convs: int | None = None, *, frozen: bool = False
 ) -> tuple[Yolact, ModelConfig]:
     """A model with a checkpoint's weights, its class-specific rows remapped onto classes (finetuning); with a
     ``semantic_convs`` other than the checkpoint's, a fresh semantic head of that size and every other weight from
-    the checkpoint (InputError when the checkpoint lacks any of them)."""
+    the checkpoint (InputError when the checkpoint lacks any of them). ``frozen`` (all but the semantic head stays
+    as loaded): remapped rows would stay random, so the classes must be the checkpoint's (else InputError)."""
     state = load_checkpoint(path)
+    if frozen and list(state["classes"]) != classes:
+        raise InputError(
+            f"--trainable semantic keeps every other weight of --from {path}: its classes must be the run's "
+            f"({', '.join(classes)})"
+        )
     saved = model_config_from_dict(state["model_config"], str(path))
     cfg = with_semantic_convs(saved, semantic_convs)
     model = build_model(cfg, len(state["classes"]))
@@ -288,7 +298,9 @@ class Trainer:
             self.model_cfg = model_config_from_dict(state["model_config"], str(config.out / "last.pt"))
             model = build_model(self.model_cfg, len(self.classes))
         elif config.init_from is not None:
-            model, self.model_cfg = model_from_checkpoint(config.init_from, self.classes, config.semantic_convs)
+            model, self.model_cfg = model_from_checkpoint(
+                config.init_from, self.classes, config.semantic_convs, frozen=config.trainable == "semantic"
+            )
         else:
             self.model_cfg = with_semantic_convs(load_model_config(config.model_name), config.semantic_convs)
             model = build_model(self.model_cfg, len(self.classes))
@@ -297,11 +309,6 @@ class Trainer:
                 raise InputError("--trainable semantic trains the semantic head of a trained model: give --from CKPT")
             if not model.dense_semantic:
                 raise InputError("--trainable semantic needs a dense semantic head (--semantic-convs N, N > 0)")
-            if state is None and list(load_checkpoint(config.init_from)["classes"]) != self.classes:
-                raise InputError(
-                    f"--trainable semantic keeps every other weight of --from {config.init_from}: its classes must be "
-                    f"the run's ({', '.join(self.classes)})"
-                )
             for name, param in model.named_parameters():
                 param.requires_grad_(name.startswith("semantic."))
         if config.input_size and config.input_size != self.model_cfg.input_size:

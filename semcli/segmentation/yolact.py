@@ -148,7 +148,7 @@ class Yolact(nn.Module):
         self.head.conf = _remap_conv(
             self.head.conf, self.num_anchors, [0, *(None if k is None else k + 1 for k in kept)]
         )
-        if isinstance(self.semantic, DenseSemanticHead):
+        if self.dense_semantic:
             self.semantic.classify = _remap_conv(
                 self.semantic.classify, 1, [0, *(None if k is None else k + 1 for k in kept)]
             )
