@@ -5,15 +5,14 @@ recording written by rosbags alone holds."""
 from __future__ import annotations
 
 import threading
-import time
 from collections.abc import Iterable
 from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pyrealsense2 as rs
 import pytest
+from librealsense_playback import play
 from rosbags.rosbag1 import Writer as Ros1Writer
 from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Ros2Writer
@@ -37,40 +36,6 @@ def write_sdk_recording(path: Path, script: Iterable[ScriptItem], *, compressed:
         cam.stop()
 
 
-def playback(path: Path) -> tuple[dict[str, Any], list[Any], list[tuple[str, float, np.ndarray]]]:
-    """Intrinsics by stream, the depth->color extrinsics and all video frames, read by librealsense itself."""
-    dev = rs.context().load_device(str(path))
-    player = dev.as_playback()
-    player.set_real_time(False)
-    sensors = list(dev.query_sensors())
-    profiles = {p.stream_type().name: p for s in sensors for p in s.get_stream_profiles()}
-    intrinsics = {
-        k: p.as_video_stream_profile().get_intrinsics() for k, p in profiles.items() if p.is_video_stream_profile()
-    }
-    ext = profiles["depth"].get_extrinsics_to(profiles["color"])
-    queue = rs.frame_queue(64, True)
-    for s in sensors:
-        s.open(s.get_stream_profiles())
-        s.start(queue)
-    frames = []
-    started = False  # the player also reads "stopped" before its first frame, on a busy machine for a while
-    deadline = time.monotonic() + 60.0  # read until the player has stopped and the queue is empty, not a pause
-    while time.monotonic() < deadline:
-        got, f = queue.try_wait_for_frame(100)
-        status = player.current_status()
-        started = started or got or status == rs.playback_status.playing
-        if got and f.is_video_frame():
-            frames.append((f.get_profile().stream_type().name, f.get_timestamp(), np.asanyarray(f.get_data()).copy()))
-        elif not got and started and status == rs.playback_status.stopped:
-            break
-    else:
-        raise AssertionError(f"{path}: librealsense's playback did not stop within 60 s")
-    for s in sensors:
-        s.stop()
-        s.close()
-    return intrinsics, ext, frames
-
-
 def color_from_depth(msgs: dict[str, list[Any]]) -> np.ndarray:
     """T_color_depth (4x4) from the session's /tf_static (camera_link -> both optical frames)."""
     tf = {
@@ -88,9 +53,8 @@ def test_import_of_the_real_sdk_bag(realsense_bag, tmp_path, capsys):
     out = tmp_path / "bag.mcap"
     command(out=out, from_file=realsense_bag)
     assert "1 pairs by header stamp; dropped 1 depth without color, 0 unused color" in capsys.readouterr().err
-    profiles, ext, frames = playback(realsense_bag)
-    colors = [f for f in frames if f[0] == "color"]
-    depths = [f for f in frames if f[0] == "depth"]
+    ref = play(realsense_bag)
+    colors, depths = ref.of("color"), ref.of("depth")
     assert len(colors) == 1 and len(depths) == 2  # as SOURCE.md says
     nearest = min(depths, key=lambda d: abs(d[1] - colors[0][1]))
 
@@ -99,11 +63,11 @@ def test_import_of_the_real_sdk_bag(realsense_bag, tmp_path, capsys):
     (color,), (depth,) = msgs["/camera/color/image_raw"], msgs["/camera/depth/image_rect_raw"]
     np.testing.assert_array_equal(np.frombuffer(bytes(color.data), np.uint8).reshape(480, 640, 3), colors[0][2])
     np.testing.assert_array_equal(np.frombuffer(bytes(depth.data), "<u2").reshape(480, 640), nearest[2])  # 1 mm
-    assert_intrinsics(msgs["/camera/color/camera_info"][0], profiles["color"])
-    assert_intrinsics(msgs["/camera/depth/camera_info"][0], profiles["depth"])
+    assert_intrinsics(msgs["/camera/color/camera_info"][0], ref.intrinsics["color"])
+    assert_intrinsics(msgs["/camera/depth/camera_info"][0], ref.intrinsics["depth"])
     want = np.eye(4)
-    want[:3, :3] = np.array(ext.rotation).reshape(3, 3).T  # librealsense stores it column-major
-    want[:3, 3] = ext.translation
+    want[:3, :3] = np.array(ref.depth_to_color.rotation).reshape(3, 3).T  # librealsense stores it column-major
+    want[:3, 3] = ref.depth_to_color.translation
     np.testing.assert_allclose(color_from_depth(msgs), want, atol=1e-6)
     assert "import" in meta
 
@@ -156,9 +120,9 @@ def test_import_of_a_db3_recorded_from_the_emulated_camera(tmp_path, capsys, com
     np.testing.assert_allclose(got_a, accel, atol=1e-9)
     np.testing.assert_allclose(got_w, rate, atol=1e-9)
     assert "no motion extrinsics" in meta["import"]["imu_extrinsics"]
-    profiles, _, _ = playback(src)
-    assert_intrinsics(msgs["/camera/color/camera_info"][0], profiles["color"])
-    assert_intrinsics(msgs["/camera/depth/camera_info"][0], profiles["depth"])
+    ref = play(src)
+    assert_intrinsics(msgs["/camera/color/camera_info"][0], ref.intrinsics["color"])
+    assert_intrinsics(msgs["/camera/depth/camera_info"][0], ref.intrinsics["depth"])
     np.testing.assert_allclose(color_from_depth(msgs)[:3, 3], [-0.059, 0.0, 0.0], atol=1e-6)
 
 

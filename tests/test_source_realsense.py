@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from librealsense_playback import play
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag1 import Writer as Ros1Writer
 from rosbags.typesys import Stores, get_typestore
@@ -25,36 +26,6 @@ from semcli.session.frames import open_source
 rs = pytest.importorskip("pyrealsense2")
 
 
-def _playback(path: Path) -> tuple[dict[str, object], dict[float, np.ndarray]]:
-    """pyrealsense2's view of a recording: stream intrinsics, depth->color extrinsics, depth scale, and the
-    pixels of every frame it plays back, keyed by timestamp (ms)."""
-    cfg = rs.config()
-    cfg.enable_device_from_file(str(path), repeat_playback=False)
-    pipe = rs.pipeline()
-    profile = pipe.start(cfg)
-    profile.get_device().as_playback().set_real_time(False)
-    streams = {s.stream_type(): s.as_video_stream_profile() for s in profile.get_streams()}
-    depth, color = streams[rs.stream.depth], streams[rs.stream.color]
-    ext = depth.get_extrinsics_to(color)
-    ref = {
-        "depth": depth.get_intrinsics(),
-        "color": color.get_intrinsics(),
-        "rotation": np.array(ext.rotation).reshape(3, 3).T,  # rs2_extrinsics.rotation is column-major
-        "translation": np.array(ext.translation),
-        "depth_scale": profile.get_device().first_depth_sensor().get_depth_scale(),
-    }
-    pixels: dict[float, np.ndarray] = {}
-    try:
-        while True:
-            for f in pipe.wait_for_frames(1000):
-                pixels[round(f.get_timestamp(), 3)] = np.asanyarray(f.get_data()).copy()
-    except RuntimeError:  # end of the file
-        pass
-    finally:
-        pipe.stop()
-    return ref, pixels
-
-
 def _assert_intrinsics(k, ref) -> None:
     assert (k.width, k.height) == (ref.width, ref.height)
     assert (k.fx, k.fy, k.cx, k.cy) == pytest.approx((ref.fx, ref.fy, ref.ppx, ref.ppy), abs=1e-4)
@@ -62,31 +33,30 @@ def _assert_intrinsics(k, ref) -> None:
 
 
 def test_real_bag_frames_and_intrinsics(realsense_bag: Path) -> None:
-    ref, pixels = _playback(realsense_bag)
+    ref = play(realsense_bag)
+    rotation = np.array(ref.depth_to_color.rotation).reshape(3, 3).T  # rs2_extrinsics.rotation is column-major
     with open_source(realsense_bag) as src:
         s = src.summary()
         assert s["depth"]["messages"] == 2 and s["color"]["messages"] == 1
         assert (s["depth"]["width"], s["depth"]["height"]) == (640, 480) == (s["color"]["width"], s["color"]["height"])
-        assert src.depth_units_m == pytest.approx(ref["depth_scale"])
+        assert src.depth_units_m == pytest.approx(ref.depth_scale)
         frames = list(src.frames())
     assert len(frames) == 2 and [f.color is not None for f in frames].count(True) == 1
     for f in frames:
-        _assert_intrinsics(f.depth_intrinsics, ref["depth"])
-        _assert_intrinsics(f.color_intrinsics, ref["color"])
+        _assert_intrinsics(f.depth_intrinsics, ref.intrinsics["depth"])
+        _assert_intrinsics(f.color_intrinsics, ref.intrinsics["color"])
         assert not f.aligned and f.pose is None and f.imu == []
-        np.testing.assert_allclose(f.depth_to_color.rotation, ref["rotation"], atol=1e-6)
-        np.testing.assert_allclose(f.depth_to_color.translation, ref["translation"], atol=1e-6)
+        np.testing.assert_allclose(f.depth_to_color.rotation, rotation, atol=1e-6)
+        np.testing.assert_allclose(f.depth_to_color.translation, ref.depth_to_color.translation, atol=1e-6)
         assert f.depth.shape == (480, 640) and f.depth.dtype == np.float32
-    # the pixels pyrealsense2 plays back for the same timestamps
-    compared = 0
+    # the pixels librealsense plays back for the same timestamps
+    depth_by_ms = {round(t, 3): px for _, t, px in ref.of("depth")}
+    assert sorted(depth_by_ms) == sorted(round(f.stamp_ns / 1e6, 3) for f in frames)
     for f in frames:
-        z16 = pixels.get(round(f.stamp_ns / 1e6, 3))
-        if z16 is not None:
-            np.testing.assert_array_equal(np.rint(f.depth / ref["depth_scale"]).astype(np.uint16), z16)
-            compared += 1
-    color_ms = [t for t, p in pixels.items() if p.ndim == 3]
-    assert compared >= 1 and len(color_ms) == 1
-    np.testing.assert_array_equal(frames[0].color, pixels[color_ms[0]])
+        z16 = depth_by_ms[round(f.stamp_ns / 1e6, 3)]
+        np.testing.assert_array_equal(np.rint(f.depth / ref.depth_scale).astype(np.uint16), z16)
+    ((_, _, color),) = ref.of("color")
+    np.testing.assert_array_equal(frames[0].color, color)
 
 
 W, H = 64, 48
