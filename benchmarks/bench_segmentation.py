@@ -26,8 +26,15 @@ def _two_threads() -> None:
 
 
 def _model(name: str) -> Yolact:
+    """An untrained network of config ``name`` laid out as the Predictor holds it (eval mode, channels-last)."""
     torch.manual_seed(0)
-    return build_model(load_model_config(name), num_classes=4).eval()
+    cfg = load_model_config(name)
+    return Predictor(build_model(cfg, num_classes=4), cfg, ["ground", "stairs", "person", "door"]).model
+
+
+def _input(size: int) -> torch.Tensor:
+    """A random normalised image [1, 3, size, size], channels-last as ``to_tensor`` makes it."""
+    return torch.randn(1, size, size, 3).permute(0, 3, 1, 2)
 
 
 def _with_instances(preds: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -43,9 +50,8 @@ def _with_instances(preds: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
 def test_model_forward(benchmark, name: str) -> None:
     model = _model(name)
     size = model.cfg.input_size
-    x = torch.randn(1, 3, size, size)
     with torch.inference_mode():
-        benchmark.pedantic(model, args=(x,), rounds=10 if size <= 320 else 3, warmup_rounds=1)
+        benchmark.pedantic(model, args=(_input(size),), rounds=10 if size <= 320 else 3, warmup_rounds=1)
 
 
 @pytest.mark.parametrize("name", CONFIGS)
@@ -53,7 +59,7 @@ def test_postprocess(benchmark, name: str) -> None:
     model = _model(name)
     size = model.cfg.input_size
     with torch.inference_mode():
-        preds = _with_instances(model(torch.randn(1, 3, size, size)))
+        preds = _with_instances(model(_input(size)))
         dets = benchmark(postprocess, preds, [IMAGE_SIZE], 0.3)
     assert len(dets[0]) > 0
 

@@ -86,6 +86,7 @@ def test_checkpoint_round_trip(checkpoint: tuple[Path, torch.nn.Module]) -> None
     assert len(dets) > 0
     assert np.array_equal(dets.labels, direct.labels)
     assert np.allclose(dets.scores, direct.scores)
+    assert np.array_equal(dets.masks, direct.masks)  # the predictor's channels-last weights change nothing
     assert dets.masks.shape == (len(dets), 60, 80)
     assert (dets.boxes[:, [0, 2]] <= 80).all() and (dets.boxes[:, [1, 3]] <= 60).all()
     assert (dets.scores > 0.3).all()
