@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from PIL import Image
 from seg_shapes import write_split, write_tiny_model_config
 from typer.testing import CliRunner
 
@@ -19,8 +20,9 @@ from semcli.errors import InputError
 from semcli.segmentation.checkpoint import load_checkpoint, save_checkpoint
 from semcli.segmentation.config import load_model_config
 from semcli.segmentation.data import CocoSegmentation
-from semcli.segmentation.postprocess import Detections
-from semcli.segmentation.predictor import class_image
+from semcli.segmentation.postprocess import Detections, postprocess
+from semcli.segmentation.predictor import Predictor, class_image, painted_labels
+from semcli.segmentation.preprocess import to_tensor
 from semcli.segmentation.semantic import ground_truth_class_image
 from semcli.segmentation.semantic_head import class_targets, dense_class_image
 from semcli.segmentation.trainer import TrainConfig, Trainer, with_semantic_convs
@@ -189,3 +191,21 @@ def test_dense_class_image_is_the_argmax_of_torchs_bilinear_resize() -> None:
     up = torch.nn.functional.interpolate(logits[None], size=(37, 53), mode="bilinear", align_corners=False)[0]
     assert ours.dtype == np.uint8 and ours.shape == (37, 53)
     assert np.mean(ours == up.argmax(dim=0).numpy()) > 0.999
+
+
+def test_the_predictor_masks_only_the_painted_classes_and_makes_the_same_class_image(joint: Path) -> None:
+    """build-map's Predictor.class_image makes masks only for person/door (postprocess ``labels``) and gives the
+    class image made from every detection, on the trained tiny model's images."""
+    predictor = Predictor.from_checkpoint(joint / "run" / "best.pt", score_threshold=0.05)
+    painted = painted_labels(predictor.cfg, predictor.classes)
+    assert painted == [CLASSES.index("person"), CLASSES.index("door")]
+    kinds = set()
+    for path in sorted((joint / "data" / "train").glob("*.png")):
+        rgb = np.asarray(Image.open(path).convert("RGB"))
+        with torch.inference_mode():
+            preds = predictor.model(to_tensor(rgb, predictor.cfg.input_size))
+            every = postprocess(preds, [rgb.shape[:2]], score_threshold=0.05)[0]
+            expected = class_image(preds, every, rgb.shape[:2], predictor.cfg, predictor.classes)
+        kinds |= {int(label) in painted for label in every.labels}
+        np.testing.assert_array_equal(predictor.class_image(rgb), expected)
+    assert kinds == {True, False}  # both kinds of detection were there to leave out or paint

@@ -172,3 +172,18 @@ def test_postprocess_per_class_fast_nms() -> None:
     assert (np.diff(fast.scores) <= 0).all()
     top1 = postprocess(_chain_preds(), [(20, 20)], score_threshold=0.3, top_k=1)[0]
     assert len(top1) == 1 and top1.labels[0] == 0
+
+
+def test_postprocess_labels_keeps_that_subset_of_the_detections() -> None:
+    """``labels`` leaves out the other classes' detections (no mask made for them), after NMS and top-k: the
+    result is the full result's rows of those classes."""
+    full = postprocess(_chain_preds(), [(20, 20)], score_threshold=0.3)[0]
+    assert sorted(full.labels.tolist()) == [0, 1]
+    for wanted in ([1], [0], [], [0, 1]):
+        rows = np.isin(full.labels, wanted)
+        some = postprocess(_chain_preds(), [(20, 20)], score_threshold=0.3, labels=wanted)[0]
+        assert some.labels.tolist() == full.labels[rows].tolist()
+        assert np.array_equal(some.scores, full.scores[rows]) and np.array_equal(some.boxes, full.boxes[rows])
+        assert some.masks.shape == (len(some), 20, 20) and np.array_equal(some.masks, full.masks[rows])
+    top1 = postprocess(_chain_preds(), [(20, 20)], score_threshold=0.3, top_k=1, labels=[1])[0]
+    assert len(top1) == 0  # the one detection top-k keeps is of class 0

@@ -3,6 +3,7 @@ upsampled to the image size and thresholded at 0.5."""
 
 from __future__ import annotations
 
+from collections.abc import Collection
 from dataclasses import dataclass
 
 import cv2
@@ -66,9 +67,11 @@ def postprocess(
     nms_iou: float = 0.5,
     *,
     pre_nms_top_k: int = 200,
+    labels: Collection[int] | None = None,
 ) -> list[Detections]:
     """Detections per image of the batch; ``sizes`` are the (height, width) of the original images, ``top_k`` the
-    most detections kept per image, ``pre_nms_top_k`` the candidates per class entering NMS."""
+    most detections kept per image, ``pre_nms_top_k`` the candidates per class entering NMS. ``labels``: keep only
+    the detections of these classes (of the ``top_k``), so no mask is made for a class the caller does not paint."""
     results = []
     with torch.no_grad():
         probs = functional.softmax(preds["conf"], dim=-1)[..., 1:]
@@ -79,6 +82,8 @@ def postprocess(
             idx, cls = _class_nms(boxes, cand_probs, score_threshold, nms_iou, pre_nms_top_k)
             scores = cand_probs[idx, cls]
             order = scores.argsort(descending=True)[:top_k]
+            if labels is not None:
+                order = order[torch.isin(cls[order], torch.as_tensor(list(labels), dtype=cls.dtype))]
             idx, cls, scores, boxes = idx[order], cls[order], scores[order], boxes[idx[order]]
             masks = _instance_masks(preds["proto"][b], cand_coef[idx], boxes, h, w)
             scale = torch.tensor([w, h, w, h], dtype=boxes.dtype, device=boxes.device)

@@ -42,8 +42,15 @@ def class_image(
     if not cfg.semantic_head.convs or "segm" not in preds:
         return class_image_from_detections(dets, shape)
     base = dense_class_image(preds["segm"][0], shape)
-    things = [i for i, name in enumerate(classes) if name in cfg.semantic_head.instance_classes]
-    return class_image_from_detections(dets, shape, base, things)
+    return class_image_from_detections(dets, shape, base, painted_labels(cfg, classes))
+
+
+def painted_labels(cfg: ModelConfig, classes: list[str]) -> list[int] | None:
+    """The class indices whose instance masks ``class_image`` paints: all (None) without a dense semantic head,
+    else those of ``cfg.semantic_head.instance_classes``."""
+    if not cfg.semantic_head.convs:
+        return None
+    return [i for i, name in enumerate(classes) if name in cfg.semantic_head.instance_classes]
 
 
 class Predictor:
@@ -74,19 +81,21 @@ class Predictor:
             raise InputError(f"checkpoint {path}: weights do not match its model_config ({first_line(exc)})") from exc
         return cls(model, cfg, classes, device, score_threshold)
 
-    def _infer(self, rgb: np.ndarray) -> tuple[dict[str, torch.Tensor], Detections]:
+    def _infer(self, rgb: np.ndarray, labels: list[int] | None = None) -> tuple[dict[str, torch.Tensor], Detections]:
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
             raise InputError(f"predictor: expected an (H, W, 3) uint8 RGB image, got {rgb.shape} {rgb.dtype}")
         with torch.inference_mode():
             preds = self.model(to_tensor(rgb, self.cfg.input_size).to(self.device))
-            return preds, postprocess(preds, [rgb.shape[:2]], score_threshold=self.score_threshold)[0]
+            dets = postprocess(preds, [rgb.shape[:2]], score_threshold=self.score_threshold, labels=labels)[0]
+            return preds, dets
 
     def predict(self, rgb: np.ndarray) -> Detections:
         """Instances above the score threshold, boxes and masks at the image's size."""
         return self._infer(rgb)[1]
 
     def class_image(self, rgb: np.ndarray) -> np.ndarray:
-        """(H, W) uint8 per-pixel class: index in ``classes`` + 1, 0 background (see ``class_image``)."""
-        preds, dets = self._infer(rgb)
+        """(H, W) uint8 per-pixel class: index in ``classes`` + 1, 0 background (see ``class_image``); masks are made
+        only for the classes it paints."""
+        preds, dets = self._infer(rgb, painted_labels(self.cfg, self.classes))
         with torch.inference_mode():
             return class_image(preds, dets, rgb.shape[:2], self.cfg, self.classes)
