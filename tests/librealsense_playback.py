@@ -1,6 +1,8 @@
 """librealsense's own playback of a recording: the independent reference the importer and the bag source are
-checked against. The player is paused while the sensors start and rewound before it plays, so a busy machine
-cannot play part of the file to a sensor that has not started yet (CI lost the color frame that way)."""
+checked against. Every sensor opens before any starts (so the reader has every stream), the player is paused while
+they start and rewound before it plays: on CI the first sensor's start had played the file before the color
+sensor opened, and the color frame was lost. At the end of the file librealsense delivers each sensor's pending
+frames before it reports "stopped"."""
 
 from __future__ import annotations
 
@@ -25,7 +27,13 @@ class Playback:
     frames: list[tuple[str, float, np.ndarray]]
 
     def of(self, stream: str) -> list[tuple[str, float, np.ndarray]]:
+        """The frames of one stream ("depth", "color"), in arrival order."""
         return [f for f in self.frames if f[0] == stream]
+
+    @property
+    def rotation(self) -> np.ndarray:
+        """R_color_depth (3x3): rs2_extrinsics stores the rotation column-major."""
+        return np.array(self.depth_to_color.rotation).reshape(3, 3).T
 
 
 def play(path: Path, timeout_s: float = 60.0) -> Playback:
@@ -48,10 +56,14 @@ def play(path: Path, timeout_s: float = 60.0) -> Playback:
     player.seek(datetime.timedelta(0))
     player.resume()
     frames: list[tuple[str, float, np.ndarray]] = []
+    seen: set[tuple[str, int]] = set()
 
     def keep(f: Any) -> None:
-        if f.is_video_frame():
-            frames.append((f.get_profile().stream_type().name, f.get_timestamp(), np.asanyarray(f.get_data()).copy()))
+        """A video frame, once: the paused player reads one item on the first start, which the rewind replays."""
+        name = f.get_profile().stream_type().name
+        if f.is_video_frame() and (name, f.get_frame_number()) not in seen:
+            seen.add((name, f.get_frame_number()))
+            frames.append((name, f.get_timestamp(), np.asanyarray(f.get_data()).copy()))
 
     deadline = time.monotonic() + timeout_s
     while player.current_status() != rs.playback_status.stopped:  # it stops at the end of the file
@@ -62,7 +74,7 @@ def play(path: Path, timeout_s: float = 60.0) -> Playback:
             keep(f)
     for s in sensors:
         s.stop()
-        s.close()  # waits for the frames its threads still deliver
+        s.close()
     while f := queue.poll_for_frame():
         keep(f)
     return Playback(intrinsics, profiles["depth"].get_extrinsics_to(profiles["color"]), depth_scale, frames)

@@ -66,7 +66,7 @@ def test_import_of_the_real_sdk_bag(realsense_bag, tmp_path, capsys):
     assert_intrinsics(msgs["/camera/color/camera_info"][0], ref.intrinsics["color"])
     assert_intrinsics(msgs["/camera/depth/camera_info"][0], ref.intrinsics["depth"])
     want = np.eye(4)
-    want[:3, :3] = np.array(ref.depth_to_color.rotation).reshape(3, 3).T  # librealsense stores it column-major
+    want[:3, :3] = ref.rotation
     want[:3, 3] = ref.depth_to_color.translation
     np.testing.assert_allclose(color_from_depth(msgs), want, atol=1e-6)
     assert "import" in meta

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import shutil
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -17,6 +18,7 @@ from typer.testing import CliRunner
 from semcli.classes import SEGMENTATION_CLASSES
 from semcli.cli import app
 from semcli.errors import InputError
+from semcli.segmentation import predictor as predictor_module
 from semcli.segmentation.checkpoint import load_checkpoint, save_checkpoint
 from semcli.segmentation.config import load_model_config
 from semcli.segmentation.data import CocoSegmentation
@@ -31,8 +33,9 @@ from semcli.segmentation.yolact import build_model
 CLASSES = list(SEGMENTATION_CLASSES)
 
 
-@pytest.fixture(autouse=True)
+@pytest.fixture(scope="module", autouse=True)
 def _one_thread() -> None:
+    """One torch thread, set before the module's trained fixtures (a test run alone got 2 threads beside a job)."""
     torch.set_num_threads(1)
 
 
@@ -193,12 +196,22 @@ def test_dense_class_image_is_the_argmax_of_torchs_bilinear_resize() -> None:
     assert np.mean(ours == up.argmax(dim=0).numpy()) > 0.999
 
 
-def test_the_predictor_masks_only_the_painted_classes_and_makes_the_same_class_image(joint: Path) -> None:
+def test_the_predictor_masks_only_the_painted_classes_and_makes_the_same_class_image(
+    joint: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """build-map's Predictor.class_image makes masks only for person/door (postprocess ``labels``) and gives the
     class image made from every detection, on the trained tiny model's images."""
     predictor = Predictor.from_checkpoint(joint / "run" / "best.pt", score_threshold=0.05)
     painted = painted_labels(predictor.cfg, predictor.classes)
     assert painted == [CLASSES.index("person"), CLASSES.index("door")]
+    made: list[Detections] = []
+
+    def spy(*args: Any, **kwargs: Any) -> list[Detections]:
+        assert kwargs.get("labels") == painted
+        made.extend(postprocess(*args, **kwargs))
+        return made[-1:]
+
+    monkeypatch.setattr(predictor_module, "postprocess", spy)
     kinds = set()
     for path in sorted((joint / "data" / "train").glob("*.png")):
         rgb = np.asarray(Image.open(path).convert("RGB"))
@@ -209,3 +222,4 @@ def test_the_predictor_masks_only_the_painted_classes_and_makes_the_same_class_i
         kinds |= {int(label) in painted for label in every.labels}
         np.testing.assert_array_equal(predictor.class_image(rgb), expected)
     assert kinds == {True, False}  # both kinds of detection were there to leave out or paint
+    assert made and all(int(label) in painted for d in made for label in d.labels)

@@ -25,8 +25,9 @@ from semcli.segmentation.yolact import build_model
 CLASSES = list(SEGMENTATION_CLASSES)
 
 
-@pytest.fixture(autouse=True)
+@pytest.fixture(scope="module", autouse=True)
 def _one_thread() -> None:
+    """One torch thread, set before the module's trained fixtures (a test run alone got 2 threads beside a job)."""
     torch.set_num_threads(1)
 
 

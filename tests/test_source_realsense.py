@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pyrealsense2 as rs
 import pytest
 from librealsense_playback import play
 from rosbags.highlevel import AnyReader
@@ -23,8 +24,6 @@ from semcli.geometry import RigidTransform
 from semcli.session import messages as m
 from semcli.session.frames import open_source
 
-rs = pytest.importorskip("pyrealsense2")
-
 
 def _assert_intrinsics(k, ref) -> None:
     assert (k.width, k.height) == (ref.width, ref.height)
@@ -34,7 +33,6 @@ def _assert_intrinsics(k, ref) -> None:
 
 def test_real_bag_frames_and_intrinsics(realsense_bag: Path) -> None:
     ref = play(realsense_bag)
-    rotation = np.array(ref.depth_to_color.rotation).reshape(3, 3).T  # rs2_extrinsics.rotation is column-major
     with open_source(realsense_bag) as src:
         s = src.summary()
         assert s["depth"]["messages"] == 2 and s["color"]["messages"] == 1
@@ -46,7 +44,7 @@ def test_real_bag_frames_and_intrinsics(realsense_bag: Path) -> None:
         _assert_intrinsics(f.depth_intrinsics, ref.intrinsics["depth"])
         _assert_intrinsics(f.color_intrinsics, ref.intrinsics["color"])
         assert not f.aligned and f.pose is None and f.imu == []
-        np.testing.assert_allclose(f.depth_to_color.rotation, rotation, atol=1e-6)
+        np.testing.assert_allclose(f.depth_to_color.rotation, ref.rotation, atol=1e-6)
         np.testing.assert_allclose(f.depth_to_color.translation, ref.depth_to_color.translation, atol=1e-6)
         assert f.depth.shape == (480, 640) and f.depth.dtype == np.float32
     # the pixels librealsense plays back for the same timestamps

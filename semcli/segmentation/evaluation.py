@@ -29,7 +29,7 @@ from semcli.atomic import atomic_path, write_json
 from semcli.config import SegmenterConfig
 from semcli.segmentation.data import CocoSegmentation
 from semcli.segmentation.postprocess import postprocess
-from semcli.segmentation.predictor import class_image
+from semcli.segmentation.predictor import class_image, painted_labels
 from semcli.segmentation.semantic import confusion, ground_truth_class_image, semantic_metrics
 from semcli.segmentation.yolact import Yolact
 
@@ -148,6 +148,7 @@ def run_inference(
     num_ids = len(dataset.classes) + 1
     out = Inference([], [], [], [], np.zeros((num_ids, num_ids), dtype=np.int64))
     category_ids = dataset.category_ids()
+    painted = painted_labels(model.cfg, dataset.classes)
     for index in range(len(dataset)):
         image, _, meta = dataset[index]
         batch = image[None].to(device)
@@ -166,7 +167,7 @@ def run_inference(
         out.box_results += box_res
         out.mask_results += mask_res
         size = (meta["height"], meta["width"])
-        kept = postprocess(preds, [size], class_threshold, top_k, nms_iou)[0]
+        kept = postprocess(preds, [size], class_threshold, top_k, nms_iou, labels=painted)[0]
         truth = ground_truth_class_image(dataset.coco, meta["image_id"], dataset.labels)
         predicted = class_image(preds, kept, size, model.cfg, dataset.classes)
         out.confusion += confusion(truth, predicted, num_ids)

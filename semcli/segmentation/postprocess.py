@@ -83,7 +83,8 @@ def postprocess(
             scores = cand_probs[idx, cls]
             order = scores.argsort(descending=True)[:top_k]
             if labels is not None:
-                order = order[torch.isin(cls[order], torch.as_tensor(list(labels), dtype=cls.dtype))]
+                wanted = torch.as_tensor(list(labels), dtype=cls.dtype, device=cls.device)
+                order = order[torch.isin(cls[order], wanted)]
             idx, cls, scores, boxes = idx[order], cls[order], scores[order], boxes[idx[order]]
             masks = _instance_masks(preds["proto"][b], cand_coef[idx], boxes, h, w)
             scale = torch.tensor([w, h, w, h], dtype=boxes.dtype, device=boxes.device)

@@ -56,7 +56,8 @@ def painted_labels(cfg: ModelConfig, classes: list[str]) -> list[int] | None:
 class Predictor:
     """A model in eval mode with its class names; ``predict`` and ``class_image`` take (H, W, 3) uint8 RGB. The
     weights are kept channels-last, as ``to_tensor``'s input already is: oneDNN's convolutions then skip a layout
-    conversion per layer (the lite network ~20% faster on CPU, same outputs to 1e-5)."""
+    conversion per layer (the lite network ~20% faster on CPU, same outputs to 1e-5). The model given is moved and
+    set to eval mode in place."""
 
     def __init__(
         self, model: Yolact, cfg: ModelConfig, classes: list[str], device: str = "cpu", score_threshold: float = 0.3
