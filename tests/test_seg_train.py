@@ -194,3 +194,39 @@ def test_dry_run_and_bad_input(shapes: Path, tiny_yaml: Path, tmp_path: Path) ->
         Trainer(_config(shapes, tmp_path / "none", tiny_yaml), resume=True)
     result = CliRunner().invoke(app, ["train", "--data", str(tmp_path / "missing")])
     assert isinstance(result.exception, InputError) and "missing" in str(result.exception)
+
+
+def test_add_data_joins_another_train_split(shapes: Path, tiny_yaml: Path, tmp_path: Path) -> None:
+    """`--add-data B`: B's train split follows --data's in the epoch's index space (B's first image is index 6),
+    validation stays --data's, the manifest lists B, and a resumed run keeps B without being told again."""
+    other = tmp_path / "other"
+    write_split(other, "train", 3, seed=21)
+    config = _config(shapes, tmp_path / "run", tiny_yaml, epochs=1, check_data=True, extra_data=[other])
+    trainer = Trainer(config)
+    assert len(trainer.train_set) == 9 and trainer.iters_per_epoch == 5
+    assert len(trainer.val_set) == 2
+    image, _, meta = trainer.train_set[6]
+    assert meta["image_id"] == 21001 and image.shape[-1] == 96
+    trainer.fit()
+    manifest = json.loads((tmp_path / "run" / "split_manifest.json").read_text())
+    assert manifest["data"] == str(shapes) and [m["data"] for m in manifest["extra"]] == [str(other)]
+    names = [e["file_name"] for e in manifest["extra"][0]["splits"]["train"]]
+    assert names == ["021001.png", "021002.png", "021003.png"]
+    resumed = Trainer(_config(shapes, tmp_path / "run", tiny_yaml), resume=True)
+    assert resumed.config.extra_data == [other] and len(resumed.train_set) == 9
+
+
+def test_add_data_refuses_an_evaluation_image(shapes: Path, tiny_yaml: Path, tmp_path: Path) -> None:
+    """A training image of the added set byte-identical to one of --data's val images is split leakage (named),
+    as is a missing --add-data folder on the command line."""
+    other = tmp_path / "other"
+    write_split(other, "train", 2, seed=22)
+    val_image = sorted((shapes / "val").iterdir())[0]
+    (other / "train" / "022002.png").write_bytes(val_image.read_bytes())
+    trainer = Trainer(_config(shapes, tmp_path / "run", tiny_yaml, extra_data=[other]))
+    with pytest.raises(InputError, match=r"train image 022002\.png is also in .* split val"):
+        trainer.check_data()
+    missing = tmp_path / "nothing"
+    args = ["train", "--data", str(shapes), "--add-data", str(missing), "--model-config", str(tiny_yaml)]
+    result = CliRunner().invoke(app, [*args, "--out", str(tmp_path / "cli"), "--dry-run"])
+    assert isinstance(result.exception, InputError) and f"--add-data {missing}: not a folder" in str(result.exception)

@@ -10,6 +10,11 @@ from pydantic import ValidationError
 from semcli.errors import InputError
 
 DATA = typer.Option(..., "--data", help="COCO-format data set: annotations/instances_{split}[2017].json + images.")
+ADD_DATA = typer.Option(
+    None,
+    "--add-data",
+    help="Another COCO-format data set whose train split joins --data's (repeatable); validation stays --data's.",
+)
 OUT = typer.Option(Path("runs/train"), "--out", help="Run folder (checkpoints, results.csv, curves, config).")
 MODEL = typer.Option(
     "yolact_res2net_lite", "--model-config", help="Model config name in configs/model/ or a YAML path."
@@ -61,7 +66,7 @@ DRY_RUN = typer.Option(
 )
 
 
-OPTION_NAMES = {"model_name": "model-config", "init_from": "from"}
+OPTION_NAMES = {"model_name": "model-config", "init_from": "from", "extra_data": "add-data"}
 """TrainConfig fields whose command-line option is named differently."""
 
 
@@ -87,6 +92,9 @@ def _run(values: dict, *, resume: bool, dry_run: bool, export: Path | None, stop
         raise InputError(f"--{OPTION_NAMES.get(key, key.replace('_', '-'))}: {err['msg']}") from exc
     if not config.data.is_dir() and not resume:
         raise InputError(f"--data {config.data}: not a folder")
+    for root in config.extra_data:
+        if not root.is_dir():
+            raise InputError(f"--add-data {root}: not a folder")
     trainer = Trainer(config, resume=resume, console=console)
     size = trainer.model_cfg.input_size
     params, flops = count_parameters(trainer.model, trainable_only=False), 2 * count_macs(trainer.model, size)
@@ -109,6 +117,7 @@ def _run(values: dict, *, resume: bool, dry_run: bool, export: Path | None, stop
 
 def train_command(
     data: Path = DATA,
+    add_data: list[Path] = ADD_DATA,
     model_config: str = MODEL,
     out: Path = OUT,
     init_from: Path = FROM,
@@ -141,12 +150,14 @@ def train_command(
     for key in ("resume", "dry_run", "export", "model_config", "stop_after"):
         values.pop(key)
     values.update(model_name=model_config, classes=_split(classes) or None, lr_steps=[int(s) for s in _split(lr_steps)])
+    values["extra_data"] = values.pop("add_data") or None
     _run(values, resume=resume, dry_run=dry_run, export=export, stop_after=stop_after)
 
 
 def finetune_command(
     init_from: Path = FROM_REQUIRED,
     data: Path = DATA,
+    add_data: list[Path] = ADD_DATA,
     out: Path = OUT_FINETUNE,
     classes: str = CLASSES,
     epochs: int = EPOCHS,
@@ -176,4 +187,5 @@ def finetune_command(
     for key in ("resume", "dry_run", "export", "stop_after"):
         values.pop(key)
     values.update(classes=_split(classes) or None, lr_steps=[int(s) for s in _split(lr_steps)])
+    values["extra_data"] = values.pop("add_data") or None
     _run(values, resume=resume, dry_run=dry_run, export=export, stop_after=stop_after)

@@ -20,7 +20,7 @@ import torch
 from PIL import Image
 from pycocotools import mask as mask_utils
 from pycocotools.coco import COCO
-from torch.utils.data import Dataset
+from torch.utils.data import ConcatDataset, Dataset
 
 from semcli.errors import InputError
 from semcli.segmentation.augment import Sample, augment, resize
@@ -277,3 +277,18 @@ def collate(
     """Stack images; keep targets and metas as per-image lists (instance counts differ)."""
     images, targets, metas = zip(*batch, strict=True)
     return torch.stack(images), list(targets), list(metas)
+
+
+class JoinedSplits(ConcatDataset):
+    """The train splits of several data sets as one (indices run through the first set, then the next): a run
+    that learns from more than one domain. ``set_epoch`` reaches every set; each seeds its augmentation by its own
+    (seed, epoch, index)."""
+
+    def __init__(self, sets: Sequence[CocoSegmentation]) -> None:
+        super().__init__(sets)
+        self.sets = list(sets)
+
+    def set_epoch(self, epoch: int) -> None:
+        """Select the augmentation stream of an epoch in every set."""
+        for s in self.sets:
+            s.set_epoch(epoch)

@@ -1,6 +1,7 @@
 """The split manifest of a COCO-format data set (image SHA-256 hashes and scene ids per split) and the leakage
 check on it: no scene (the image record's scene_id, where present) and no byte-identical image in two splits, so
-training never tests on a view of a scene it trained on.
+training never tests on a view of a scene it trained on; with further data sets joined to the train split, none
+of their training images is byte-identical to one of the main set's other splits (scene ids are per data set).
 """
 
 from __future__ import annotations
@@ -56,4 +57,20 @@ def check_leakage(manifest: Mapping[str, Any]) -> list[str]:
         for value, where in sorted(seen.items(), key=lambda kv: str(kv[0])):
             if len(where) > 1:
                 problems.append(f"{field} {value} is in splits {', '.join(sorted(where))}")
+    return problems
+
+
+def check_joined_leakage(main: Mapping[str, Any], extra: Mapping[str, Any], train_split: str) -> list[str]:
+    """Problems of a data set whose ``train_split`` joins ``main``'s: its own leakage, and each of its training
+    images that is byte-identical to an image of one of ``main``'s other splits (what the run evaluates on)."""
+    problems = check_leakage(extra)
+    held_out = {
+        entry["sha256"]: split for split, entries in main["splits"].items() if split != train_split for entry in entries
+    }
+    for entry in extra["splits"].get(train_split, []):
+        split = held_out.get(entry["sha256"])
+        if split is not None:
+            problems.append(
+                f"{extra['data']}: {train_split} image {entry['file_name']} is also in {main['data']} split {split}"
+            )
     return problems

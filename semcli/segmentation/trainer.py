@@ -34,10 +34,18 @@ from semcli.errors import InputError, SemcliError
 from semcli.segmentation.check import check_split, report_table
 from semcli.segmentation.checkpoint import capture_rng, load_checkpoint, restore_rng, save_checkpoint
 from semcli.segmentation.config import ModelConfig, load_model_config, model_config_from_dict
-from semcli.segmentation.data import CocoSegmentation, available_splits, category_names, collate, load_coco, split_files
+from semcli.segmentation.data import (
+    CocoSegmentation,
+    JoinedSplits,
+    available_splits,
+    category_names,
+    collate,
+    load_coco,
+    split_files,
+)
 from semcli.segmentation.evaluation import evaluate, semantic_summary
 from semcli.segmentation.loss import YolactLoss
-from semcli.segmentation.split import check_leakage, manifest_of
+from semcli.segmentation.split import check_joined_leakage, check_leakage, manifest_of
 from semcli.segmentation.yolact import Yolact, build_model
 
 LOSS_ABBREV = {"class": "cls", "semantic": "sem"}
@@ -53,6 +61,9 @@ class TrainConfig(BaseModel):
 
     data: Path
     out: Path
+    extra_data: list[Path] = []
+    """Further data sets whose train splits join --data's (another domain); validation, the class list and the
+    split manifest's main set stay --data's."""
     model_name: str = "yolact_res2net_lite"
     """Model config name (configs/model/) or YAML path; ignored when starting from a checkpoint."""
     classes: list[str] | None = None
@@ -287,7 +298,10 @@ class Trainer:
         if state is not None:  # the saved settings win; an explicit epochs may extend the run, and the folders
             saved = state["train_config"]  # given now win (a run moved or cloned elsewhere goes on where it is)
             epochs = config.epochs if "epochs" in config.model_fields_set else saved["epochs"]
-            config = TrainConfig.model_validate({**saved, "epochs": epochs, "data": config.data, "out": config.out})
+            given = {"epochs": epochs, "data": config.data, "out": config.out}
+            if "extra_data" in config.model_fields_set:
+                given["extra_data"] = config.extra_data
+            config = TrainConfig.model_validate({**saved, **given})
         if self.dist.world > 1 and config.device == "cuda":
             config = config.model_copy(update={"device": f"cuda:{os.environ.get('LOCAL_RANK', '0')}"})
         self.config = config
@@ -316,11 +330,14 @@ class Trainer:
             model.cfg = self.model_cfg
         self.model = model.to(self.device)
         size = self.model_cfg.input_size
-        self.train_set = CocoSegmentation(
-            config.data, config.train_split, self.classes, size, train=config.augment, seed=config.seed
-        )
-        if len(self.train_set) == 0:
-            raise InputError(f"{self.train_set.files.annotations}: the train split has no images")
+        sets = [
+            CocoSegmentation(root, config.train_split, self.classes, size, train=config.augment, seed=config.seed)
+            for root in (config.data, *config.extra_data)
+        ]
+        for s in sets:
+            if len(s) == 0:
+                raise InputError(f"{s.files.annotations}: the train split has no images")
+        self.train_set: CocoSegmentation | JoinedSplits = sets[0] if len(sets) == 1 else JoinedSplits(sets)
         self.val_set = self._val_set(size)
         self.iters_per_epoch = math.ceil(
             math.ceil(len(self.train_set) * config.repeat / self.dist.world) / config.batch_size
@@ -391,11 +408,13 @@ class Trainer:
         """Print class statistics of the train / val splits and warn (stderr) of every problem, the first
         PROBLEMS_SHOWN listed; with decode every image is decoded. Returns the split manifest. InputError when an
         image cannot be read (training would stop there) or is in two splits (leakage)."""
-        splits = [self.config.train_split] + ([self.config.val_split] if self.val_set is not None else [])
+        c = self.config
+        splits = [(c.data, c.train_split)] + ([(c.data, c.val_split)] if self.val_set is not None else [])
+        splits += [(root, c.train_split) for root in c.extra_data]
         warn = Console(stderr=True, highlight=False, markup=False, soft_wrap=True, quiet=not self.dist.main)
         reports = []
-        for split in splits:
-            report = check_split(self.config.data, split, self.classes, decode=decode)
+        for root, split in splits:
+            report = check_split(root, split, self.classes, decode=decode)
             reports.append(report)
             self.console.print(report_table(report, self.classes))
             if report.problems:
@@ -416,11 +435,14 @@ class Trainer:
                     f"{report.annotations}: {len(report.unreadable)} of {report.images} images cannot be read "
                     f"(first: {first.kind}: {first.detail})"
                 )
-        manifest = manifest_of(self.config.data, seed=self.config.seed)
+        manifest = manifest_of(c.data, seed=c.seed)
         leaks = check_leakage(manifest)
+        extras = [manifest_of(root) for root in c.extra_data]
+        for extra in extras:
+            leaks += check_joined_leakage(manifest, extra, c.train_split)
         if leaks:
-            raise InputError(f"{self.config.data}: split leakage: {leaks[0]} ({len(leaks)} in all)")
-        return manifest
+            raise InputError(f"{c.data}: split leakage: {leaks[0]} ({len(leaks)} in all)")
+        return {**manifest, "extra": extras} if extras else manifest
 
     def prepare_output(self) -> None:
         """Check the data (unless disabled) and write the split manifest, resolved config and environment."""
