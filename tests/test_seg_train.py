@@ -196,7 +196,9 @@ def test_dry_run_and_bad_input(shapes: Path, tiny_yaml: Path, tmp_path: Path) ->
     assert isinstance(result.exception, InputError) and "missing" in str(result.exception)
 
 
-def test_add_data_joins_another_train_split(shapes: Path, tiny_yaml: Path, tmp_path: Path) -> None:
+def test_add_data_joins_another_train_split(
+    shapes: Path, tiny_yaml: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     """`--add-data B`: B's train split follows --data's in the epoch's index space (B's first image is index 6),
     validation stays --data's, the manifest lists B, and a resumed run keeps B without being told again."""
     other = tmp_path / "other"
@@ -208,6 +210,7 @@ def test_add_data_joins_another_train_split(shapes: Path, tiny_yaml: Path, tmp_p
     image, _, meta = trainer.train_set[6]
     assert meta["image_id"] == 21001 and image.shape[-1] == 96
     trainer.fit()
+    assert "other/train: 3 images" in capsys.readouterr().out
     manifest = json.loads((tmp_path / "run" / "split_manifest.json").read_text())
     assert manifest["data"] == str(shapes) and [m["data"] for m in manifest["extra"]] == [str(other)]
     names = [e["file_name"] for e in manifest["extra"][0]["splits"]["train"]]

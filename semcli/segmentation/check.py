@@ -164,9 +164,9 @@ def check_split(data_dir: Path, split: str, classes: Sequence[str], *, decode: b
     return report
 
 
-def report_table(report: SplitReport, classes: Sequence[str]) -> Table:
-    """A rich table of a split's per-class instance and image counts."""
-    title = f"{report.split}: {report.images} images, {report.unannotated_images} unannotated"
+def report_table(report: SplitReport, classes: Sequence[str], name: str | None = None) -> Table:
+    """A rich table of a split's per-class instance and image counts, titled ``name`` (default: the split's)."""
+    title = f"{name or report.split}: {report.images} images, {report.unannotated_images} unannotated"
     table = Table(title=title)
     for col in ("class", "instances", "images"):
         table.add_column(col, justify="left" if col == "class" else "right")

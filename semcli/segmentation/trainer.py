@@ -416,7 +416,7 @@ class Trainer:
         for root, split in splits:
             report = check_split(root, split, self.classes, decode=decode)
             reports.append(report)
-            self.console.print(report_table(report, self.classes))
+            self.console.print(report_table(report, self.classes, split if root == c.data else f"{root.name}/{split}"))
             if report.problems:
                 n = len(report.problems)
                 shown = report.problems[:PROBLEMS_SHOWN]
