@@ -41,23 +41,24 @@ noisy_session:                    # mapped with --set fusion.registration=true (
   within_2sigma: [0.90, 0.99]     # mean share within 2σ (issue 9: 90-98%; 99%: see above)
   within_2sigma_min: 0.80         # every seed: no session badly overconfident (before the refit: 11% on seed 5)
 
-# The shipped segmenter (issue 8), checked by tests/test_segmenter_regression.py. The issue's quality targets are
-# NOT met yet and are not these bars: test split mask mAP >= 35%, AP50 >= 65%, per-pixel semantic accuracy >= 92%;
-# `make demo` semantic cell accuracy >= 90%, IoU stairs >= 85%, ground >= 90%, person/door >= 50%
-# (sample_data/README.md records where the training run stands). What the bars below hold is what the lite model
-# with its dense semantic head does today, finding the floor and a good part of the stairs, measured against
-# references that do not come from the model:
+# The shipped segmenter (issue 8), checked by tests/test_segmenter_regression.py. Issue 8's targets met (README,
+# "Segmentation"): `make demo` semantic cell accuracy >= 90% (91.7%) and ground IoU >= 90% (90.8%), the seed-11 session
+# >= 85% (87.2%). Not met: stairs IoU >= 85% (76.4%), person/door >= 50%; the test split's mask mAP >= 35%, AP50 >= 65%,
+# per-pixel semantic accuracy >= 92% (sample_data/README.md records where the training runs stand). The bars below
+# are not the measured figures minus a margin: each says what a map user relies on, against references that do not
+# come from the model:
 # - unseen_scenes: `semcli synth --dataset D --seed 7 --split 0,0,60` (wide domain, scenes never in training,
 #   which used seed 2), `semcli eval --model sample_data/segmenter.pt --data D --split test`. Labelling every
 #   pixel ground scores pixel accuracy 0.485 and ground IoU 0.485 there (README, "Segmentation", gives the
-#   command): the bars ask a clear margin over that (pixel accuracy 0.65; the instance masks alone, the model
-#   shipped before the dense head, scored 0.764). Mask/box mAP bars only say "detects instances at all" (an
-#   untrained model scores 0); stairs IoU >= 0.2 says "labels a good part of the stairs" (a floor finder, as every
-#   model before the fifth session's, scores 0).
+#   command): the bars ask a clear margin over that (pixel accuracy 0.65; measured 0.803). Mask/box mAP bars only
+#   say "detects instances at all" (an untrained model scores 0); stairs IoU >= 0.2 says "labels a good part of the
+#   stairs" (a floor finder, as every model before the fifth session's, scores 0).
 # - demo_map: `semcli build-map` on the sample session (make demo), scored against its ground-truth class grid.
-#   Ground IoU >= 0.65: most of the floor is labelled ground; stairs IoU >= 0.3: a good part of the staircase is
-#   labelled stairs. Cell accuracy 0.7 is below what labelling every cell ground would score (0.855, command in
-#   README: the floor dominates the scene): the bar is a floor, not a quality claim.
+#   Cell accuracy >= 0.855 is what labelling every cell ground scores (command in README: the floor dominates the
+#   scene), so below it the class layer tells a robot less than "everything is floor"; stairs IoU >= 0.5 is COCO's
+#   match criterion, the staircase counts as found; ground IoU >= 0.8, most of the floor is ground; the segmenter's
+#   own pixel accuracy against the recorded labels >= 0.8, where labelling every pixel ground scores 0.511
+#   (the frames' ground pixels: README, "Segmentation").
 segmenter:
   checkpoint: sample_data/segmenter.pt
   test_set: {seed: 7, images: 60}
@@ -68,7 +69,7 @@ segmenter:
     mask_map: 0.01
     box_map: 0.02
   demo_map:
-    semantic_cell_accuracy: 0.7
-    ground_iou: 0.65
-    stairs_iou: 0.3
-    segmenter_pixel_accuracy: 0.65
+    semantic_cell_accuracy: 0.855
+    ground_iou: 0.8
+    stairs_iou: 0.5
+    segmenter_pixel_accuracy: 0.8
