@@ -281,8 +281,8 @@ def collate(
 
 class JoinedSplits(ConcatDataset):
     """The train splits of several data sets as one (indices run through the first set, then the next): a run
-    that learns from more than one domain. ``set_epoch`` reaches every set; each seeds its augmentation by its own
-    (seed, epoch, index)."""
+    that learns from more than one domain. ``set_epoch`` reaches every set; each seeds its augmentation by (seed,
+    epoch, its own index), so every set's samples are the ones it gives alone."""
 
     def __init__(self, sets: Sequence[CocoSegmentation]) -> None:
         super().__init__(sets)
