@@ -37,17 +37,20 @@ for stage in $STAGES; do
 done
 # The dense semantic head, trained alone on the frozen best epoch above (10 epochs, one cosine, no augmentation: in
 # the seventh session it beat the same run with augmentation on validation, 76.7 against 75.8%). Ninth session: its
-# train split is wide3500's joined by the 800 training images of a basic-domain set (the generator of `semcli synth`
-# sessions, scenes drawn apart from any session's); validation stays wide3500's. Its best validation epoch (pixel
-# accuracy of the class image) is the shipped model: cp runs/semantic_mixed/export.pt sample_data/segmenter.pt
+# train split is wide3500's joined by the 1,600 training images of two basic-domain sets (the generator of `semcli
+# synth` sessions, scenes drawn apart from any session's); validation stays wide3500's. Its best validation epoch
+# (pixel accuracy of the class image) is the shipped model: cp runs/semantic_mixed2/export.pt sample_data/segmenter.pt
 if [ ! -f runs/basic1000/annotations/instances_test.json ]; then
   "$SEMCLI" synth --dataset runs/basic1000 --domain basic --seed 3 --split 800,100,100
 fi
-SEM=runs/semantic_mixed SEM_EPOCHS=10
+if [ ! -f runs/basic800b/annotations/instances_train.json ]; then
+  "$SEMCLI" synth --dataset runs/basic800b --domain basic --seed 4 --split 800,0,0
+fi
+SEM=runs/semantic_mixed2 SEM_EPOCHS=10
 if [ "$(RUN=$SEM done_epochs)" -lt "$SEM_EPOCHS" ]; then
   if [ ! -f "$SEM/last.pt" ]; then
-    "$SEMCLI" train --data runs/wide3500 --add-data runs/basic1000 --out "$SEM" --no-augment --from "$RUN/best.pt" \
-      --semantic-convs 3 --trainable semantic --epochs "$SEM_EPOCHS" --batch-size 16 --optimizer adamw --lr 0.002 \
+    "$SEMCLI" train --data runs/wide3500 --add-data runs/basic1000 --add-data runs/basic800b --out "$SEM" --no-augment \
+      --from "$RUN/best.pt" --semantic-convs 3 --trainable semantic --epochs "$SEM_EPOCHS" --batch-size 16 --optimizer adamw --lr 0.002 \
       --warmup-iters 100 --threads 2
   else
     "$SEMCLI" train --data runs/wide3500 --out "$SEM" --resume
