@@ -42,15 +42,15 @@ noisy_session:                    # mapped with --set fusion.registration=true (
   within_2sigma_min: 0.80         # every seed: no session badly overconfident (before the refit: 11% on seed 5)
 
 # The shipped segmenter (issue 8), checked by tests/test_segmenter_regression.py. Issue 8's targets met (README,
-# "Segmentation"): `make demo` semantic cell accuracy >= 90% (91.7%) and ground IoU >= 90% (90.8%), the seed-11 session
-# >= 85% (87.2%). Not met: stairs IoU >= 85% (76.4%), person/door >= 50%; the test split's mask mAP >= 35%, AP50 >= 65%,
-# per-pixel semantic accuracy >= 92% (sample_data/README.md records where the training runs stand). The bars below
+# "Segmentation"): `make demo` semantic cell accuracy >= 90% (93.9%), ground IoU >= 90% (93.4%) and stairs IoU >= 85%
+# (88.0%), the seed-11 session >= 85% (88.0%). Not met: person/door >= 50%; the test split's mask mAP >= 35%, AP50 >=
+# 65%, per-pixel semantic accuracy >= 92% (sample_data/README.md records where the training runs stand). The bars below
 # are not the measured figures minus a margin: each says what a map user relies on, against references that do not
 # come from the model:
 # - unseen_scenes: `semcli synth --dataset D --seed 7 --split 0,0,60` (wide domain, scenes never in training,
 #   which used seed 2), `semcli eval --model sample_data/segmenter.pt --data D --split test`. Labelling every
 #   pixel ground scores pixel accuracy 0.485 and ground IoU 0.485 there (README, "Segmentation", gives the
-#   command): the bars ask a clear margin over that (pixel accuracy 0.65; measured 0.803). Mask/box mAP bars only
+#   command): the bars ask a clear margin over that (pixel accuracy 0.65; measured 0.807). Mask/box mAP bars only
 #   say "detects instances at all" (an untrained model scores 0); stairs IoU >= 0.2 says "labels a good part of the
 #   stairs" (a floor finder, as every model before the fifth session's, scores 0).
 # - demo_map: `semcli build-map` on the sample session (make demo), scored against its ground-truth class grid.
