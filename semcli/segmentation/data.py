@@ -284,11 +284,9 @@ class JoinedSplits(ConcatDataset):
     that learns from more than one domain. ``set_epoch`` reaches every set; each seeds its augmentation by (seed,
     epoch, its own index), so every set's samples are the ones it gives alone."""
 
-    def __init__(self, sets: Sequence[CocoSegmentation]) -> None:
-        super().__init__(sets)
-        self.sets = list(sets)
+    datasets: list[CocoSegmentation]
 
     def set_epoch(self, epoch: int) -> None:
         """Select the augmentation stream of an epoch in every set."""
-        for s in self.sets:
+        for s in self.datasets:
             s.set_epoch(epoch)
