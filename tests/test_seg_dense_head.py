@@ -19,9 +19,10 @@ from semcli.classes import SEGMENTATION_CLASSES
 from semcli.cli import app
 from semcli.errors import InputError
 from semcli.segmentation import predictor as predictor_module
+from semcli.segmentation.check import class_pixel_shares
 from semcli.segmentation.checkpoint import load_checkpoint, save_checkpoint
 from semcli.segmentation.config import load_model_config
-from semcli.segmentation.data import CocoSegmentation
+from semcli.segmentation.data import CocoSegmentation, annotation_mask
 from semcli.segmentation.postprocess import Detections, postprocess
 from semcli.segmentation.predictor import Predictor, class_image, painted_labels
 from semcli.segmentation.preprocess import to_tensor
@@ -158,6 +159,44 @@ def test_training_the_semantic_head_alone_keeps_the_model_and_picks_by_pixel_acc
     pixel = [h["val"]["pixel_accuracy"] for h in trainer.history]
     assert load_checkpoint(tmp_path / "run" / "best.pt")["epoch"] == int(np.argmax(pixel)) + 1
     assert max(pixel) >= 0.9, pixel
+
+
+def test_class_pixel_shares_count_each_classs_mask_pixels(joint: Path) -> None:
+    """Against the masks rasterised here (not the stated areas the function reads): each class's pixels over all."""
+    coco = json.loads((joint / "data" / "annotations" / "instances_train.json").read_text())
+    sizes = {i["id"]: (i["height"], i["width"]) for i in coco["images"]}
+    pixels = np.zeros(len(CLASSES) + 1)
+    for ann in coco["annotations"]:
+        pixels[ann["category_id"]] += annotation_mask(ann["segmentation"], *sizes[ann["image_id"]]).sum()
+    total = sum(h * w for h, w in sizes.values())
+    pixels[0] = total - pixels[1:].sum()
+    shares, n = class_pixel_shares(joint / "data", "train", CLASSES)
+    assert n == total
+    np.testing.assert_allclose(shares, pixels / total, atol=1e-9)
+
+
+def test_class_balance_weights_the_head_by_pixel_share_and_picks_by_mean_iou(
+    joint: Path, tiny_yaml: Path, tmp_path: Path
+) -> None:
+    """--class-balance 1: every class present gets the same total weight (share x weight equal), the weights are
+    recorded in config.json, and best.pt is the epoch of best validation mean IoU; without a dense head: an error."""
+    data = tmp_path / "data"
+    shutil.copytree(joint / "data", data)
+    shutil.copy(data / "annotations" / "instances_train.json", data / "annotations" / "instances_val.json")
+    shutil.copytree(data / "train", data / "val")
+    run = tmp_path / "run"
+    trainer = _run(data, run, init_from=joint / "run" / "best.pt", trainable="semantic", class_balance=1.0, repeat=10)
+    weights = np.array(json.loads((run / "config.json").read_text())["class_weights"])
+    shares, _ = class_pixel_shares(data, "train", CLASSES)
+    present = shares > 0  # an absent class counts as a 1e-4 share: each class's total is 1/5 of a pixel's mean 1
+    assert present.sum() >= 3
+    np.testing.assert_allclose(shares[present] * weights[present], 1 / (len(CLASSES) + 1), rtol=1e-3)
+    mean_iou = [h["val"]["mean_iou"] for h in trainer.history]
+    assert load_checkpoint(run / "best.pt")["epoch"] == int(np.argmax(mean_iou)) + 1
+    _checkpoint(tiny_yaml, tmp_path / "plain.pt")  # YOLACT's auxiliary semantic conv: nothing to weight
+    base = {"data": data, "out": tmp_path / "plain", "check_data": False, "class_balance": 0.5}
+    with pytest.raises(InputError, match="--class-balance"):
+        Trainer(TrainConfig.model_validate({**base, "init_from": tmp_path / "plain.pt"}))
 
 
 def test_the_train_command_reports_the_trained_share(joint: Path, tmp_path: Path) -> None:

@@ -1,4 +1,5 @@
-"""YOLACT loss: hard-negative mining ratio, the area-normalised mask term by hand, and descent on one image."""
+"""YOLACT loss: hard-negative mining ratio, the area-normalised mask term by hand, the class-weighted dense term by
+hand, and descent on one image."""
 
 from __future__ import annotations
 
@@ -8,7 +9,8 @@ import pytest
 import torch
 
 from semcli.segmentation.config import load_model_config
-from semcli.segmentation.loss import YolactLoss, hard_negatives
+from semcli.segmentation.loss import YolactLoss, balanced_class_weights, hard_negatives
+from semcli.segmentation.trainer import with_semantic_convs
 from semcli.segmentation.yolact import build_model
 
 
@@ -80,3 +82,30 @@ def test_loss_decreases_on_one_image() -> None:
         opt.step()
         history.append(losses["total"].item())
     assert history[-1] < 0.6 * history[0]
+
+
+def test_balanced_class_weights_by_hand() -> None:
+    """Shares 1/2, 1/4, 1/8, 1/8: inverse frequency gives every class the same total weight, inverse square root
+    w ∝ (√2, 2, √8, √8), both scaled so that a pixel's mean weight is 1; balance 0 leaves plain cross-entropy."""
+    shares = [0.5, 0.25, 0.125, 0.125]
+    assert balanced_class_weights(shares, 0.0) == pytest.approx([1, 1, 1, 1])
+    assert balanced_class_weights(shares, 1.0) == pytest.approx([0.5, 1, 2, 2])
+    root = [math.sqrt(2), 2, math.sqrt(8), math.sqrt(8)]
+    mean = sum(f * w for f, w in zip(shares, root, strict=True))
+    assert balanced_class_weights(shares, 0.5) == pytest.approx([w / mean for w in root])
+    absent = balanced_class_weights([0.75, 0.25, 0.0], 1.0)  # a class no training pixel has: large but finite
+    assert math.isfinite(absent[2]) and absent[2] > 100 * absent[1]
+
+
+def test_class_weights_make_the_dense_loss_a_weighted_mean_of_pixel_losses() -> None:
+    """Two pixels, background and ground, logits by hand: the loss is (w0·l0 + w1·l1) / (w0 + w1), l = −log softmax."""
+    cfg = with_semantic_convs(load_model_config("yolact_res2net_lite"), 1)
+    logits = torch.tensor([[2.0, 0.0, 0.5, 0.0, 0.0], [1.0, 0.2, 0.0, 0.0, 0.0]]).T.reshape(1, 5, 1, 2)
+    target = [{"masks": torch.tensor([[[0.0, 1.0]]]), "labels": torch.tensor([0])}]  # pixel 1 is ground (id 1)
+    l0 = -math.log(math.exp(2.0) / (math.exp(2.0) + math.exp(0.5) + 3))
+    l1 = -math.log(math.exp(0.2) / (math.exp(1.0) + math.exp(0.2) + 3))
+    weights = [0.5, 3.0, 1.0, 1.0, 1.0]
+    plain = YolactLoss(cfg, semantic_only=True)({"segm": logits}, target)["semantic"]
+    weighted = YolactLoss(cfg, semantic_only=True, class_weights=weights)({"segm": logits}, target)["semantic"]
+    assert plain.item() == pytest.approx((l0 + l1) / 2, rel=1e-5)
+    assert weighted.item() == pytest.approx((0.5 * l0 + 3.0 * l1) / 3.5, rel=1e-5)

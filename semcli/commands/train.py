@@ -37,6 +37,13 @@ SEMANTIC_CONVS = typer.Option(
 TRAINABLE = typer.Option(
     "all", "--trainable", help="all, or semantic: only the semantic head, on the frozen model from --from."
 )
+CLASS_BALANCE = typer.Option(
+    None,
+    "--class-balance",
+    min=0.0,
+    max=1.0,
+    help="Weight the dense head's loss by each class's pixel share^-A (0.5: inverse square root; default 0, plain).",
+)
 PATIENCE = typer.Option(None, "--patience", help="Early stopping after this many epochs without improvement.")
 SEED = typer.Option(0, "--seed")
 DEVICE = typer.Option("cpu", "--device", help="cpu or cuda[:N] (AMP on CUDA).")
@@ -132,6 +139,7 @@ def train_command(
     input_size: int = SIZE,
     semantic_convs: int = SEMANTIC_CONVS,
     trainable: str = TRAINABLE,
+    class_balance: float = CLASS_BALANCE,
     patience: int = PATIENCE,
     seed: int = SEED,
     device: str = DEVICE,

@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from PIL import Image
 from rich.table import Table
 
@@ -162,6 +163,21 @@ def check_split(data_dir: Path, split: str, classes: Sequence[str], *, decode: b
         if ann["image_id"] not in coco.imgs:
             report.problems.append(Problem(ann["image_id"], ann["id"], "orphan", "its image_id is not in 'images'"))
     return report
+
+
+def class_pixel_shares(data_dir: Path, split: str, classes: Sequence[str]) -> tuple[np.ndarray, int]:
+    """(background + classes,) share of a split's image pixels each class's annotations cover, from their stated
+    areas (check_split holds them to the masks), background the rest; and the split's pixel count. Overlapping masks
+    count once each, so a share is an upper bound of the class image's."""
+    coco = load_coco(split_files(data_dir, split).annotations)
+    labels = category_to_label(coco, classes)
+    area = np.zeros(len(classes) + 1, np.float64)
+    for ann in coco.dataset["annotations"]:
+        if ann.get("category_id") in labels and ann.get("image_id") in coco.imgs:
+            area[labels[ann["category_id"]] + 1] += float(ann.get("area", 0.0))
+    pixels = sum(int(info["height"]) * int(info["width"]) for info in coco.imgs.values())
+    area[0] = max(pixels - area[1:].sum(), 0.0)
+    return (area / pixels if pixels else area), pixels
 
 
 def report_table(report: SplitReport, classes: Sequence[str], name: str | None = None) -> Table:

@@ -1,8 +1,11 @@
 """YOLACT's training loss: softmax class loss with 3:1 online hard-negative mining, smooth-L1 box loss, mask BCE
 of sigmoid(prototypes · coefficients) cropped by the GT box and normalised by its area, and the semantic head's
-per-class BCE (YOLACT's auxiliary head) or softmax cross-entropy over background + classes (the dense head)."""
+per-class BCE (YOLACT's auxiliary head) or softmax cross-entropy over background + classes (the dense head),
+optionally weighted against class imbalance (:func:`balanced_class_weights`)."""
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 import torch
 from torch import Tensor, nn
@@ -31,15 +34,33 @@ def downsample_masks(masks: Tensor, size: tuple[int, int]) -> Tensor:
     return (functional.interpolate(masks[None].float(), size=size, mode="area")[0] > 0.5).float()
 
 
+MIN_CLASS_SHARE = 1e-4
+"""Pixel share below which a class's weight stops growing (a class absent from the train split gets a finite one)."""
+
+
+def balanced_class_weights(shares: Sequence[float], balance: float) -> list[float]:
+    """Per-class cross-entropy weights w_c ∝ f_c^-balance from pixel shares f_c (background first), scaled so that
+    Σ f_c w_c = 1: the mean weight of a pixel stays 1, rare classes (doors: ~1% of pixels) count more. balance 0 is
+    plain cross-entropy, 0.5 inverse square-root frequency, 1 inverse frequency (every class's total weight equal)."""
+    f = torch.tensor([max(float(s), MIN_CLASS_SHARE) for s in shares], dtype=torch.float64)
+    w = f.pow(-balance)
+    return (w / (f * w).sum()).tolist()
+
+
 class YolactLoss(nn.Module):
     """``forward(preds, targets)`` -> {"class", "box", "mask", "semantic", "total"} (shapes: Yolact.forward;
-    targets as CocoSegmentation's). ``semantic_only``: just the semantic term (training the head alone)."""
+    targets as CocoSegmentation's). ``semantic_only``: just the semantic term (training the head alone);
+    ``class_weights``: the dense head's per-class cross-entropy weights (background first), None for equal ones."""
 
-    def __init__(self, cfg: ModelConfig, *, semantic_only: bool = False) -> None:
+    def __init__(
+        self, cfg: ModelConfig, *, semantic_only: bool = False, class_weights: Sequence[float] | None = None
+    ) -> None:
         super().__init__()
         self.p = cfg.loss
         self.dense = cfg.semantic_head.convs > 0
         self.semantic_only = semantic_only
+        weights = None if class_weights is None else torch.tensor(class_weights, dtype=torch.float32)
+        self.register_buffer("class_weights", weights, persistent=False)
 
     def forward(self, preds: dict[str, Tensor], targets: list[dict[str, Tensor]]) -> dict[str, Tensor]:
         if self.semantic_only:
@@ -114,9 +135,11 @@ class YolactLoss(nn.Module):
         return total / len(targets)
 
     def _dense_loss(self, segm: Tensor, targets: list[dict[str, Tensor]]) -> Tensor:
-        """Mean per-pixel softmax cross-entropy of the dense head [B, C+1, h, w] against the GT class image."""
+        """Per-pixel softmax cross-entropy of the dense head [B, C+1, h, w] against the GT class image: the mean, or
+        with class weights the weighted mean (Σ w_y·loss / Σ w_y)."""
         size = (segm.shape[-2], segm.shape[-1])
         want = torch.stack(
             [class_targets(t["masks"].to(segm.device), t["labels"].to(segm.device), size) for t in targets]
         )
-        return functional.cross_entropy(segm.float(), want)
+        weights = None if self.class_weights is None else self.class_weights.to(segm.device)
+        return functional.cross_entropy(segm.float(), want, weight=weights)

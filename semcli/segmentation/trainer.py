@@ -31,7 +31,7 @@ from torch.utils.data import DataLoader
 
 from semcli.atomic import atomic_path, write_json
 from semcli.errors import InputError, SemcliError
-from semcli.segmentation.check import check_split, report_table
+from semcli.segmentation.check import check_split, class_pixel_shares, report_table
 from semcli.segmentation.checkpoint import capture_rng, load_checkpoint, restore_rng, save_checkpoint
 from semcli.segmentation.config import ModelConfig, load_model_config, model_config_from_dict
 from semcli.segmentation.data import (
@@ -44,7 +44,7 @@ from semcli.segmentation.data import (
     split_files,
 )
 from semcli.segmentation.evaluation import evaluate, semantic_summary
-from semcli.segmentation.loss import YolactLoss
+from semcli.segmentation.loss import YolactLoss, balanced_class_weights
 from semcli.segmentation.split import check_joined_leakage, check_leakage, manifest_of
 from semcli.segmentation.yolact import Yolact, build_model
 
@@ -100,6 +100,10 @@ class TrainConfig(BaseModel):
     val_split: str | None = "val"
     repeat: int = Field(1, ge=1)
     """Passes over the train split per epoch (tiny data sets: fewer, longer epochs)."""
+    class_balance: float = Field(0.0, ge=0, le=1)
+    """Weight the dense head's cross-entropy by pixel share^-class_balance of each class in the train split(s)
+    (loss.balanced_class_weights; 0.5: inverse square root); with --trainable semantic, best.pt is then chosen by
+    the validation mean IoU, since pixel accuracy rewards the majority classes the weights trade away."""
     augment: bool = True
     """SSD-style augmentation of training images (off: only the resize, e.g. to overfit on purpose)."""
     max_iters: int | None = Field(None, ge=1)
@@ -344,7 +348,10 @@ class Trainer:
         )
         if config.max_iters:
             self.iters_per_epoch = min(self.iters_per_epoch, config.max_iters)
-        self.criterion = YolactLoss(self.model_cfg, semantic_only=config.trainable == "semantic")
+        self.class_weights = self._class_weights() if config.class_balance else None
+        self.criterion = YolactLoss(
+            self.model_cfg, semantic_only=config.trainable == "semantic", class_weights=self.class_weights
+        ).to(self.device)
         self.optimizer = self._optimizer()
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, lr_factor(config, self.iters_per_epoch))
         self.amp = config.amp and self.device.type == "cuda"
@@ -357,6 +364,17 @@ class Trainer:
         if state is not None:
             self._restore(state)
         self.ddp = DistributedDataParallel(self.model) if self.dist.world > 1 else None
+
+    def _class_weights(self) -> list[float]:
+        """The dense head's class weights from the pixel shares of every train split the run joins."""
+        if not self.model.dense_semantic:
+            raise InputError("--class-balance weights a dense semantic head (--semantic-convs N, N > 0)")
+        c = self.config
+        covered, pixels = np.zeros(len(self.classes) + 1), 0
+        for root in (c.data, *c.extra_data):
+            shares, n = class_pixel_shares(root, c.train_split, self.classes)
+            covered, pixels = covered + shares * n, pixels + n
+        return balanced_class_weights(covered / max(pixels, 1), c.class_balance)
 
     def _val_set(self, size: int) -> CocoSegmentation | None:
         split = self.config.val_split
@@ -450,7 +468,7 @@ class Trainer:
         if self.config.check_data:
             write_json(out / "split_manifest.json", self.check_data())
         resolved = {"train": self.config.model_dump(mode="json"), "model": self.model_cfg.model_dump(mode="json")}
-        write_json(out / "config.json", {**resolved, "classes": self.classes})
+        write_json(out / "config.json", {**resolved, "classes": self.classes, "class_weights": self.class_weights})
         write_json(out / "environment.json", environment(self.config.device, self.dist.world))
 
     def train_epoch(self) -> dict[str, float]:
@@ -522,14 +540,16 @@ class Trainer:
             return {}
         metrics, inference = evaluate(self.model, self.val_set, device=str(self.device))
         s, b = metrics["segm"], metrics["bbox"]
-        pixel = semantic_summary(inference, self.classes)["pixel_accuracy"]
+        semantic = semantic_summary(inference, self.classes)
+        ious = [v for v in semantic["iou"].values() if v is not None]
         return {
             "mask_map": s.map,
             "mask_ap50": s.ap50,
             "mask_ap75": s.ap75,
             "box_map": b.map,
             "box_ap50": b.ap50,
-            "pixel_accuracy": pixel,
+            "pixel_accuracy": semantic["pixel_accuracy"],
+            "mean_iou": float(np.mean(ious)) if ious else 0.0,
         }
 
     def epoch_table(self, last: int = 10) -> Table:
@@ -553,10 +573,10 @@ class Trainer:
 
     def _selection_score(self, record: dict[str, Any]) -> float:
         """Higher is better: validation mask mAP (plus a tie-breaking AP50 share), or the class image's pixel
-        accuracy when only the semantic head trains; else the negative train loss."""
+        accuracy (mean IoU with --class-balance) when only the semantic head trains; else the negative train loss."""
         val = record.get("val")
         if val and self.config.trainable == "semantic":
-            return val["pixel_accuracy"]
+            return val["mean_iou"] if self.config.class_balance else val["pixel_accuracy"]
         if val:
             return val["mask_map"] + 1e-3 * val["mask_ap50"]
         return -record["losses"]["total"]
