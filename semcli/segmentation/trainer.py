@@ -189,7 +189,7 @@ def epoch_order(n: int, seed: int, epoch: int, dist_info: DistInfo) -> list[int]
 
 def plot_curves(history: list[dict[str, Any]], iter_losses: list[float], out: Path) -> None:
     """loss.png (per-iteration total and per-epoch loss terms) and map.png (validation mAP / AP50 and the class
-    image's pixel accuracy per epoch)."""
+    image's pixel accuracy and mean IoU per epoch)."""
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
     ax1.plot(np.arange(1, len(iter_losses) + 1), iter_losses, lw=0.6, alpha=0.6, label="total (per iteration)")
     ax1.set(xlabel="iteration", ylabel="loss", title="training loss", yscale="log")
@@ -209,6 +209,7 @@ def plot_curves(history: list[dict[str, Any]], iter_losses: list[float], out: Pa
         ("mask_ap50", "mask AP50"),
         ("box_map", "box mAP"),
         ("pixel_accuracy", "class-image pixel accuracy"),
+        ("mean_iou", "class-image mean IoU"),
     ):
         points = [(h["epoch"], h["val"][key]) for h in history if key in h.get("val", {})]
         if points:
@@ -535,7 +536,8 @@ class Trainer:
         return {k: float(v.detach()) for k, v in losses.items()}
 
     def validate(self) -> dict[str, float]:
-        """Mask and box AP and the class image's pixel accuracy on the validation split (empty without one)."""
+        """Mask and box AP and the class image's pixel accuracy and mean IoU (background and classes) on the validation
+        split (empty without one)."""
         if self.val_set is None:
             return {}
         metrics, inference = evaluate(self.model, self.val_set, device=str(self.device))
@@ -557,7 +559,7 @@ class Trainer:
         table = Table(title="epochs (loss: training means; AP: validation, %)", padding=(0, 1))
         loss_keys = list(self.history[0]["losses"]) if self.history else []
         val_cols = {"mask_map": "mask mAP", "mask_ap50": "AP50", "mask_ap75": "AP75", "box_map": "box mAP"}
-        val_cols.update(box_ap50="AP50", pixel_accuracy="pixel")
+        val_cols.update(box_ap50="AP50", pixel_accuracy="pixel", mean_iou="mIoU")
         for col in ["ep", "lr", *(LOSS_ABBREV.get(k, k) for k in loss_keys), *val_cols.values(), "s"]:
             table.add_column(col, justify="right")
         for h in self.history[-last:]:
