@@ -1,6 +1,6 @@
 """Segmentation speed on this CPU with 2 threads: model forward per config at its input size, post-processing of
 a frame with 10 instances at 640x480, the lite model's whole frame (resize + model + post-processing), and the
-shipped checkpoint's class image at 848x480 as build-map makes it."""
+shipped checkpoint's class image at 848x480 as build-map makes it (bilinear and depth-guided labels)."""
 
 from __future__ import annotations
 
@@ -77,10 +77,14 @@ def test_lite_frame(benchmark) -> None:
         assert benchmark.pedantic(frame, rounds=20, warmup_rounds=2) > 0
 
 
-def test_shipped_class_image_848x480(benchmark) -> None:
+@pytest.mark.parametrize("depth_guide", [0.0, 0.05])
+def test_shipped_class_image_848x480(benchmark, depth_guide: float) -> None:
     """build-map's per-frame segmentation with the shipped checkpoint at the D455's 848x480: network, instance
-    post-processing and the class image (with the dense semantic head, its logits resized to the frame)."""
+    post-processing and the class image (with the dense semantic head, its logits resized to the frame, plainly or
+    guided by depth: a floor receding from 1 to 4 m; a random image's labels have class edges everywhere, so the
+    guided figure is an upper bound)."""
     predictor = Predictor.from_checkpoint(REPO_ROOT / "sample_data" / "segmenter.pt")
     rgb = np.random.default_rng(0).integers(0, 255, (480, 848, 3), dtype=np.uint8)
-    image = benchmark.pedantic(predictor.class_image, args=(rgb,), rounds=20, warmup_rounds=2)
+    depth = np.broadcast_to(np.linspace(4.0, 1.0, 480, dtype=np.float32)[:, None], (480, 848))
+    image = benchmark.pedantic(predictor.class_image, args=(rgb, depth, depth_guide), rounds=20, warmup_rounds=2)
     assert image.shape == (480, 848)

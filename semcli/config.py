@@ -76,6 +76,9 @@ class SegmenterConfig(Strict):
     model: Path | None = None
     """Checkpoint for ``kind: model``; null = sample_data/segmenter.pt."""
     score_threshold: Annotated[float, Field(ge=0, lt=1)] = 0.3
+    depth_guide: NonNegative = 0.05
+    """Relative depth σ (σ_z / z) of the depth-guided upsampling of the dense head's labels on frames with depth
+    aligned to color, so that class edges follow depth edges (segmentation/depth_guided.py); 0: plain bilinear."""
 
 
 class CloudConfig(Strict):

@@ -55,7 +55,8 @@ def test_model_segmenter_maps_checkpoint_classes_by_name(tmp_path: Path, monkeyp
             calls["args"] = (path, score_threshold)
             return cls()
 
-        def class_image(self, rgb: np.ndarray) -> np.ndarray:
+        def class_image(self, rgb: np.ndarray, depth: np.ndarray | None, depth_guide: float) -> np.ndarray:
+            calls["guide"] = (depth, depth_guide)
             return np.array([[0, 1, 2], [3, 1, 0]], np.uint8)
 
     module = types.ModuleType("semcli.segmentation.predictor")
@@ -63,7 +64,12 @@ def test_model_segmenter_maps_checkpoint_classes_by_name(tmp_path: Path, monkeyp
     monkeypatch.setitem(sys.modules, "semcli.segmentation.predictor", module)
     ckpt = tmp_path / "model.pt"
     ckpt.write_bytes(b"x")
-    seg = make_segmenter("model", ckpt, 0.45)
+    seg = make_segmenter("model", ckpt, 0.45, depth_guide=0.07)
     assert isinstance(seg, ModelSegmenter) and calls["args"] == (ckpt, 0.45)
     p, g, b = SemanticClass.PERSON, SemanticClass.GROUND, SemanticClass.BACKGROUND
-    assert seg(_frame(None)).tolist() == [[b, p, g], [b, p, b]]  # unknown "chair" -> background
+    frame = _frame(None)
+    assert seg(frame).tolist() == [[b, p, g], [b, p, b]]  # unknown "chair" -> background
+    assert calls["guide"][0] is frame.depth and calls["guide"][1] == 0.07  # aligned depth guides the labels
+    frame.aligned = False
+    seg(frame)
+    assert calls["guide"][0] is None  # unregistered depth is in another image: no guide

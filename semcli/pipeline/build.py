@@ -117,7 +117,9 @@ def ply_writer(cfg: BuildMapConfig, out: Path, name: Callable[[Frame], str]) -> 
 def segmenter_of(cfg: BuildMapConfig, session: str | Path) -> tuple[Path | None, Segmenter]:
     """The run's checkpoint (None unless ``segmenter.kind`` is model) and segmenter; ``session`` labels its errors."""
     ckpt = (cfg.segmenter.model or SAMPLE_MODEL) if cfg.segmenter.kind == "model" else None
-    return ckpt, make_segmenter(cfg.segmenter.kind, ckpt, cfg.segmenter.score_threshold, session=session)
+    return ckpt, make_segmenter(
+        cfg.segmenter.kind, ckpt, cfg.segmenter.score_threshold, session=session, depth_guide=cfg.segmenter.depth_guide
+    )
 
 
 def write_map(

@@ -43,24 +43,32 @@ def _class_lut(names: list[str] | tuple[str, ...]) -> np.ndarray:
 
 class ModelSegmenter:
     """The trained YOLACT model (semcli.segmentation.predictor): its class image, the instance masks flattened by
-    score or, with a dense semantic head, its labels with the person and door masks over them."""
+    score or, with a dense semantic head, its labels with the person and door masks over them; the labels follow the
+    depth edges of frames whose depth is aligned to color (``depth_guide`` > 0, segmentation/depth_guided.py)."""
 
-    def __init__(self, checkpoint: Path, score_threshold: float) -> None:
+    def __init__(self, checkpoint: Path, score_threshold: float, depth_guide: float = 0.0) -> None:
         if not Path(checkpoint).is_file():
             raise InputError(f"{checkpoint}: model checkpoint not found")
         from semcli.segmentation.predictor import Predictor  # torch is imported only when the model is used
 
         self._predictor: Any = Predictor.from_checkpoint(Path(checkpoint), score_threshold=score_threshold)
         self._lut = _class_lut(self._predictor.classes)
+        self.depth_guide = depth_guide
 
     def __call__(self, frame: Frame) -> np.ndarray:
         if frame.color is None:
             raise InputError(f"frame {frame.index} has no color image; the model segmenter needs color")
-        return self._lut[self._predictor.class_image(frame.color)]
+        depth = frame.depth if frame.aligned else None
+        return self._lut[self._predictor.class_image(frame.color, depth, self.depth_guide)]
 
 
 def make_segmenter(
-    kind: str, model: Path | None, score_threshold: float, *, session: str | Path = "the session"
+    kind: str,
+    model: Path | None,
+    score_threshold: float,
+    *,
+    session: str | Path = "the session",
+    depth_guide: float = 0.0,
 ) -> Segmenter:
     """The segmenter named by ``--segmenter`` ("recorded" or "model"; "model" needs ``--model CKPT``)."""
     if kind == "recorded":
@@ -68,5 +76,5 @@ def make_segmenter(
     if kind == "model":
         if model is None:
             raise InputError("--segmenter model needs --model CKPT (a checkpoint from 'semcli train')")
-        return ModelSegmenter(model, score_threshold)
+        return ModelSegmenter(model, score_threshold, depth_guide)
     raise InputError(f"--segmenter: unknown segmenter {kind!r} (choose 'recorded' or 'model')")

@@ -36,12 +36,15 @@ def class_image(
     shape: tuple[int, int],
     cfg: ModelConfig,
     classes: list[str],
+    depth: np.ndarray | None = None,
+    depth_guide: float = 0.0,
 ) -> np.ndarray:
     """The class image build-map uses, of the batch's first image: the instance masks alone, or with a dense
-    semantic head its labels with the masks of ``cfg.semantic_head.instance_classes`` painted over them."""
+    semantic head its labels (upsampled guided by an aligned ``depth`` when ``depth_guide`` > 0) with the masks of
+    ``cfg.semantic_head.instance_classes`` painted over them."""
     if not cfg.semantic_head.convs or "segm" not in preds:
         return class_image_from_detections(dets, shape)
-    base = dense_class_image(preds["segm"][0], shape)
+    base = dense_class_image(preds["segm"][0], shape, depth, depth_guide)
     return class_image_from_detections(dets, shape, base, painted_labels(cfg, classes))
 
 
@@ -94,9 +97,9 @@ class Predictor:
         """Instances above the score threshold, boxes and masks at the image's size."""
         return self._infer(rgb)[1]
 
-    def class_image(self, rgb: np.ndarray) -> np.ndarray:
-        """(H, W) uint8 per-pixel class: index in ``classes`` + 1, 0 background (see ``class_image``); masks are made
-        only for the classes it paints."""
+    def class_image(self, rgb: np.ndarray, depth: np.ndarray | None = None, depth_guide: float = 0.0) -> np.ndarray:
+        """(H, W) uint8 per-pixel class: index in ``classes`` + 1, 0 background (see ``class_image``; ``depth``: (H, W)
+        metres aligned to ``rgb``); masks are made only for the classes it paints."""
         preds, dets = self._infer(rgb, painted_labels(self.cfg, self.classes))
         with torch.inference_mode():
-            return class_image(preds, dets, rgb.shape[:2], self.cfg, self.classes)
+            return class_image(preds, dets, rgb.shape[:2], self.cfg, self.classes, depth, depth_guide)

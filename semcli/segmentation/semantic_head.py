@@ -10,6 +10,7 @@ from torch import Tensor, nn
 from torch.nn import functional
 
 from semcli.segmentation.config import SemanticHeadConfig
+from semcli.segmentation.depth_guided import depth_guided_class_image
 from semcli.segmentation.fpn import conv_norm
 
 LEVELS = 3
@@ -51,10 +52,15 @@ def class_targets(masks: Tensor, labels: Tensor, size: tuple[int, int]) -> Tenso
     return functional.interpolate(ids[None, None].float(), size=size, mode="nearest-exact")[0, 0].long()
 
 
-def dense_class_image(logits: Tensor, shape: tuple[int, int]) -> np.ndarray:
-    """(H, W) uint8 argmax of one image's logits [C+1, h, w] bilinearly resized to the image (the network input is
-    the image stretched to a square, so a plain resize maps it back). OpenCV's resize (half-pixel centres, as
+def dense_class_image(
+    logits: Tensor, shape: tuple[int, int], depth: np.ndarray | None = None, depth_guide: float = 0.0
+) -> np.ndarray:
+    """(H, W) uint8 argmax of one image's logits [C+1, h, w] resized to the image (the network input is the image
+    stretched to a square, so a plain resize maps it back): bilinearly, or with ``depth`` ((H, W) metres, aligned
+    to the image) and ``depth_guide`` > 0 guided by it (depth_guided.py). OpenCV's resize (half-pixel centres, as
     torch's align_corners=False) on channels-last logits: 848x480 in a few ms, where torch's takes ~75 ms."""
     channels_last = np.ascontiguousarray(logits.float().permute(1, 2, 0).cpu().numpy())
+    if depth is not None and depth_guide > 0 and depth.shape == tuple(shape):
+        return depth_guided_class_image(channels_last, depth, depth_guide)
     up = cv2.resize(channels_last, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
     return up.reshape(shape[0], shape[1], -1).argmax(axis=2).astype(np.uint8)
