@@ -1,5 +1,6 @@
-"""build-map's segmenter_pixel_accuracy: a model segmenter's class images against the recorded labels, accumulated
-over the mapped frames that carry labels (the step scene's exact labels; the recorded segmenter reports none)."""
+"""build-map's segmenter_pixel_accuracy and segmenter_pixel_iou: a model segmenter's class images against the
+recorded labels, accumulated over the mapped frames that carry labels (the step scene's exact labels; the recorded
+segmenter reports none)."""
 
 from __future__ import annotations
 
@@ -49,11 +50,16 @@ def test_model_segmenter_pixel_accuracy_against_recorded_labels() -> None:
     assert 0 < ground < labels.size  # the step scene has floor and stairs, so the answer is neither 0 nor 1
     result = run_pipeline(_frames(), CFG, _all_ground)
     assert result.frames_mapped == 3
-    assert result.segmenter_pixels == (2 * ground, 2 * labels.size)
-    assert _report(result)["segmenter_pixel_accuracy"] == ground / labels.size
+    stairs = int(np.count_nonzero(labels == SemanticClass.STAIRS))
+    assert ground + stairs == labels.size
+    assert result.segmenter_confusion.sum() == 2 * labels.size  # the frame without labels is not scored
+    report = _report(result)
+    assert report["segmenter_pixel_accuracy"] == ground / labels.size
+    iou = report["segmenter_pixel_iou"]  # all ground: ground IoU = true ground / all pixels, stairs never found
+    assert iou["ground"] == ground / labels.size and iou["stairs"] == 0.0 and iou["person"] is None
 
 
 def test_recorded_segmenter_reports_no_segmenter_accuracy() -> None:
     result = run_pipeline(_frames()[:2], CFG, RecordedSegmenter())
-    assert result.segmenter_pixels == (0, 0)
-    assert _report(result)["segmenter_pixel_accuracy"] is None
+    assert not result.segmenter_confusion.any()
+    assert _report(result)["segmenter_pixel_accuracy"] is None and _report(result)["segmenter_pixel_iou"] is None

@@ -10,12 +10,13 @@ import numpy as np
 from rich.table import Table
 
 from semcli import __version__
-from semcli.classes import MAP_CLASSES, UNOBSERVED
+from semcli.classes import MAP_CLASSES, UNOBSERVED, SemanticClass
 from semcli.config import BuildMapConfig
 from semcli.frame import GridGroundTruth
 from semcli.pipeline import accuracy as acc
 from semcli.pipeline.accuracy import AccuracyReport
 from semcli.pipeline.run import DROP_REASONS, RunResult
+from semcli.segmentation.semantic import semantic_metrics
 
 
 def score(
@@ -57,6 +58,8 @@ def summary_table(report: dict[str, Any]) -> Table:
         table.add_row(
             "segmenter pixel accuracy", f"{100 * report['segmenter_pixel_accuracy']:.2f}% (vs recorded labels)"
         )
+        ious = {k: v for k, v in report["segmenter_pixel_iou"].items() if v is not None}
+        table.add_row("segmenter pixel IoU", ", ".join(f"{k} {100 * v:.1f}%" for k, v in ious.items()))
     a = report.get("accuracy")
     if a:
         for name in ("floor", "tread", "floor_and_tread", "stair_edges", "other_edges"):
@@ -89,9 +92,10 @@ def build_report(
 ) -> dict[str, Any]:
     """report.json: inputs, config, frames (read, through the stages, mapped = put a point in a cell, skipped),
     points (depth pixels read, fused into cells, dropped by reason), map geometry, coverage, accuracy, the model
-    segmenter's per-pixel accuracy against recorded labels (None without them), timing."""
+    segmenter's per-pixel accuracy and per-class IoU against recorded labels (None without them), timing."""
     g = result.emap.geometry
-    agree, compared = result.segmenter_pixels
+    matrix = result.segmenter_confusion
+    segmenter = semantic_metrics(matrix, [c.name.lower() for c in SemanticClass][1:]) if matrix.any() else None
     observed = int(np.count_nonzero(result.emap.count))
     counts = {c.name.lower(): int(np.count_nonzero(classes == c)) for c in MAP_CLASSES}
     return {
@@ -120,6 +124,7 @@ def build_report(
             "class_cells": counts,
         },
         "accuracy": accuracy.to_dict() if accuracy is not None else None,
-        "segmenter_pixel_accuracy": agree / compared if compared else None,
+        "segmenter_pixel_accuracy": segmenter["pixel_accuracy"] if segmenter else None,
+        "segmenter_pixel_iou": segmenter["iou"] if segmenter else None,
         "timing": {k: timing[k] for k in ("frames", "total", "rate_hz")},
     }

@@ -31,6 +31,7 @@ from rich.progress import (
 )
 from rich.text import Text
 
+from semcli.classes import NUM_CLASSES
 from semcli.config import BuildMapConfig, FusionConfig, MapConfig, PoseConfig, SensorConfig
 from semcli.errors import InputError
 from semcli.frame import Frame
@@ -44,6 +45,7 @@ from semcli.pipeline.segment import RecordedSegmenter, Segmenter
 from semcli.pipeline.tiles import TiledMap
 from semcli.pipeline.timing import STAGES
 from semcli.pipeline.workspace import Workspace
+from semcli.segmentation.semantic import confusion
 
 SKIP_NO_POSE = "no pose on /tf"
 SKIP_NO_IMU = "no IMU sample yet"
@@ -159,9 +161,9 @@ class RunResult:
     """(frames through the stages,) stamp of each of those frames."""
     rotations: np.ndarray
     """(frames through the stages, 3, 3) R_map_color of each (with ``trajectory``, the camera poses)."""
-    segmenter_pixels: tuple[int, int] = (0, 0)
-    """(agreeing, compared) pixels of a model segmenter's class images against the recorded labels, over the mapped
-    frames that have labels (0, 0 with the recorded segmenter or without labels)."""
+    segmenter_confusion: np.ndarray = field(default_factory=lambda: np.zeros((NUM_CLASSES, NUM_CLASSES), np.int64))
+    """(true, predicted) SemanticClass pixel counts of a model segmenter's class images against the recorded labels,
+    over the mapped frames that have labels (all 0 with the recorded segmenter or without labels)."""
     frame_points: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     """(frames through the stages,) points each of those frames put into a cell (they sum to ``points``)."""
 
@@ -259,7 +261,8 @@ def run_pipeline(
     views: list[np.ndarray] = []
     stamps: list[int] = []
     rotations: list[np.ndarray] = []
-    read = points = contributed = agree = compared = 0
+    read = points = contributed = 0
+    segmenter_confusion = np.zeros((NUM_CLASSES, NUM_CLASSES), np.int64)
     dropped = dict.fromkeys(DROP_REASONS, 0)
     progress = progress_bar(console) if console is not None else None
     task = progress.add_task("map", total=_expected(total_frames, cfg)) if progress is not None else None
@@ -314,8 +317,7 @@ def run_pipeline(
             contributed += reached > 0
             truth = frame.ground_truth.class_image if frame.ground_truth is not None else None
             if reached and truth is not None and not isinstance(segmenter, RecordedSegmenter):
-                agree += int(np.count_nonzero(class_image == truth))
-                compared += truth.size
+                segmenter_confusion += confusion(truth, class_image, NUM_CLASSES)
             dropped[DROP_DEPTH] += frame.depth[:: c.stride, :: c.stride].size - len(cloud)
             dropped[DROP_OUTSIDE] += len(meas) - reached
             trajectory.append(np.asarray(pose.translation, float))
@@ -349,6 +351,6 @@ def run_pipeline(
         stamps_ns=np.asarray(stamps, np.int64),
         rotations=np.asarray(rotations, float).reshape(-1, 3, 3),
         dropped=dropped,
-        segmenter_pixels=(agree, compared),
+        segmenter_confusion=segmenter_confusion,
         frame_points=np.asarray(frame_points, np.int64),
     )
