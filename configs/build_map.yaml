@@ -12,7 +12,7 @@ segmenter:
   kind: model               # model (YOLACT checkpoint) | recorded (a synthetic session's per-pixel labels)
   model: null               # checkpoint for kind: model; null = sample_data/segmenter.pt
   score_threshold: 0.3      # detections below this score are dropped
-  depth_guide: 0.05         # relative depth σ of the depth-guided upsampling of the dense head's labels (0: bilinear)
+  depth_guide: 0.05         # relative depth scale of the depth-guided upsampling of the head's labels (0: bilinear)
 
 cloud:
   min_depth: 0.3            # metres; nearer pixels are dropped (D455 minimum range is about 0.4 m at 848x480)

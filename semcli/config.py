@@ -77,8 +77,9 @@ class SegmenterConfig(Strict):
     """Checkpoint for ``kind: model``; null = sample_data/segmenter.pt."""
     score_threshold: Annotated[float, Field(ge=0, lt=1)] = 0.3
     depth_guide: NonNegative = 0.05
-    """Relative depth σ (σ_z / z) of the depth-guided upsampling of the dense head's labels on frames with depth
-    aligned to color, so that class edges follow depth edges (segmentation/depth_guided.py); 0: plain bilinear."""
+    """Relative depth scale σ_r of the depth-guided upsampling of the dense head's labels on frames with depth
+    aligned to color (a head sample whose depth differs from a pixel's by Δz weighs (1 + (Δz/σ_r z)²)⁻²), so that
+    class edges follow depth edges (segmentation/depth_guided.py); 0: plain bilinear."""
 
 
 class CloudConfig(Strict):

@@ -161,18 +161,29 @@ def test_training_the_semantic_head_alone_keeps_the_model_and_picks_by_pixel_acc
     assert max(pixel) >= 0.9, pixel
 
 
-def test_class_pixel_shares_count_each_classs_mask_pixels(joint: Path) -> None:
-    """Against the masks rasterised here (not the stated areas the function reads): each class's pixels over all."""
-    coco = json.loads((joint / "data" / "annotations" / "instances_train.json").read_text())
-    sizes = {i["id"]: (i["height"], i["width"]) for i in coco["images"]}
-    pixels = np.zeros(len(CLASSES) + 1)
+def test_class_pixel_shares_count_each_classs_mask_pixels(joint: Path, tmp_path: Path) -> None:
+    """Against the masks rasterised here: each class's share of each image, averaged over the images. One image is
+    stored at twice the size (its share counts once, as it trains at the model's size), one annotation states no
+    area (its mask counts) and a crowd annotation, which training skips, is added."""
+    data = tmp_path / "data"
+    shutil.copytree(joint / "data", data)
+    path = data / "annotations" / "instances_train.json"
+    coco = json.loads(path.read_text())
+    big = coco["images"][0]
+    big["height"], big["width"] = 2 * big["height"], 2 * big["width"]  # its masks keep their pixels: smaller shares
+    coco["annotations"][1].pop("area")
+    crowd = {**coco["annotations"][0], "id": 999_999, "iscrowd": 1, "category_id": 4}
+    path.write_text(json.dumps({**coco, "annotations": [*coco["annotations"], crowd]}))
+    shares = np.zeros((len(coco["images"]), len(CLASSES) + 1))
+    row = {info["id"]: i for i, info in enumerate(coco["images"])}
     for ann in coco["annotations"]:
-        pixels[ann["category_id"]] += annotation_mask(ann["segmentation"], *sizes[ann["image_id"]]).sum()
-    total = sum(h * w for h, w in sizes.values())
-    pixels[0] = total - pixels[1:].sum()
-    shares, n = class_pixel_shares(joint / "data", "train", CLASSES)
-    assert n == total
-    np.testing.assert_allclose(shares, pixels / total, atol=1e-9)
+        info = coco["images"][row[ann["image_id"]]]
+        mask = annotation_mask(ann["segmentation"], info["height"], info["width"])
+        shares[row[ann["image_id"]], ann["category_id"]] += mask.sum() / (info["height"] * info["width"])
+    shares[:, 0] = 1 - shares[:, 1:].sum(axis=1)
+    got, n = class_pixel_shares(data, "train", CLASSES)
+    assert n == len(coco["images"])
+    np.testing.assert_allclose(got, shares.mean(axis=0), atol=1e-9)
 
 
 def test_class_balance_weights_the_head_by_pixel_share_and_picks_by_mean_iou(
@@ -193,6 +204,11 @@ def test_class_balance_weights_the_head_by_pixel_share_and_picks_by_mean_iou(
     np.testing.assert_allclose(shares[present] * weights[present], 1 / (len(CLASSES) + 1), rtol=1e-3)
     mean_iou = [h["val"]["mean_iou"] for h in trainer.history]
     assert load_checkpoint(run / "best.pt")["epoch"] == int(np.argmax(mean_iou)) + 1
+    record = {"val": {"mean_iou": 0.3, "pixel_accuracy": 0.9, "mask_map": 0.0, "mask_ap50": 0.0}}
+    other = {"val": {"mean_iou": 0.5, "pixel_accuracy": 0.7, "mask_map": 0.0, "mask_ap50": 0.0}}
+    assert trainer._selection_score(other) > trainer._selection_score(record)  # mean IoU, not pixel accuracy, decides
+    trainer.config = trainer.config.model_copy(update={"class_balance": 0.0})
+    assert trainer._selection_score(other) < trainer._selection_score(record)
     _checkpoint(tiny_yaml, tmp_path / "plain.pt")  # YOLACT's auxiliary semantic conv: nothing to weight
     base = {"data": data, "out": tmp_path / "plain", "check_data": False, "class_balance": 0.5}
     with pytest.raises(InputError, match="--class-balance"):

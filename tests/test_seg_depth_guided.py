@@ -5,6 +5,7 @@ depth_guide 0) the class image is the bilinear one."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from semcli.segmentation.depth_guided import depth_guided_class_image
@@ -50,7 +51,7 @@ def test_without_depth_or_guide_the_class_image_is_the_bilinear_one() -> None:
 def test_unknown_depth_and_a_pixel_unlike_every_sample_take_the_spatial_weights() -> None:
     """Depth 0 everywhere: no depth factor, the edge midway (31/32) as the spatial kernel is symmetric. A pixel at 9 m
     among 1 and 3 m samples (every depth weight ~0) gets the same class as with its depth unknown."""
-    logits, depth, truth = _scene(edge=29)
+    logits, depth, _ = _scene(edge=29)
     unknown = depth_guided_class_image(logits, np.zeros_like(depth), 0.05)
     row = unknown[20]
     assert (row[:32] == 1).all() and (row[32:] == 2).all()
@@ -59,3 +60,5 @@ def test_unknown_depth_and_a_pixel_unlike_every_sample_take_the_spatial_weights(
     ref = depth.copy()
     ref[20, 30] = 0.0
     assert depth_guided_class_image(logits, odd, 0.05)[20, 30] == depth_guided_class_image(logits, ref, 0.05)[20, 30]
+    with pytest.raises(ValueError, match="relative depth scale"):
+        depth_guided_class_image(logits, depth, 0.0)

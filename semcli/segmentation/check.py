@@ -166,18 +166,25 @@ def check_split(data_dir: Path, split: str, classes: Sequence[str], *, decode: b
 
 
 def class_pixel_shares(data_dir: Path, split: str, classes: Sequence[str]) -> tuple[np.ndarray, int]:
-    """(background + classes,) share of a split's image pixels each class's annotations cover, from their stated
-    areas (check_split holds them to the masks), background the rest; and the split's pixel count. Overlapping masks
-    count once each, so a share is an upper bound of the class image's."""
+    """(background + classes,) mean over a split's images of the share of the image each class's annotations cover
+    (every image trains at one size, so each counts once whatever its resolution), background the rest; and the
+    number of images. Areas are the annotations' stated ones (the mask's pixel count where none is stated); crowd
+    annotations are skipped, as training skips them. Overlapping masks count once each, so a share is an upper
+    bound of the class image's."""
     coco = load_coco(split_files(data_dir, split).annotations)
     labels = category_to_label(coco, classes)
-    area = np.zeros(len(classes) + 1, np.float64)
+    share = np.zeros((len(coco.imgs), len(classes) + 1), np.float64)
+    row = {image_id: i for i, image_id in enumerate(coco.imgs)}
     for ann in coco.dataset["annotations"]:
-        if ann.get("category_id") in labels and ann.get("image_id") in coco.imgs:
-            area[labels[ann["category_id"]] + 1] += float(ann.get("area", 0.0))
-    pixels = sum(int(info["height"]) * int(info["width"]) for info in coco.imgs.values())
-    area[0] = max(pixels - area[1:].sum(), 0.0)
-    return (area / pixels if pixels else area), pixels
+        info = coco.imgs.get(ann.get("image_id"))
+        if ann.get("category_id") not in labels or info is None or ann.get("iscrowd", 0):
+            continue
+        h, w = int(info["height"]), int(info["width"])
+        area = ann.get("area")
+        pixels = float(area) if area is not None else float(annotation_mask(ann.get("segmentation"), h, w).sum())
+        share[row[info["id"]], labels[ann["category_id"]] + 1] += pixels / (h * w)
+    share[:, 0] = np.clip(1.0 - share[:, 1:].sum(axis=1), 0.0, None)
+    return (share.mean(axis=0) if len(share) else share.sum(axis=0)), len(share)
 
 
 def report_table(report: SplitReport, classes: Sequence[str], name: str | None = None) -> Table:

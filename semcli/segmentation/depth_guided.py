@@ -40,8 +40,8 @@ def _taps(n_out: int, n_in: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 @njit(cache=True, error_model="numpy")
 def _uniform_windows(best: np.ndarray) -> np.ndarray:
-    """(h + 2, w + 2) bool: whether the TAPS x TAPS window of head samples whose first (clipped) sample is
-    (i − 2, j − 2) has one argmax class."""
+    """(h + 2, w + 2) bool: whether the TAPS x TAPS window of head samples whose first sample, before clipping to
+    the head, is (i − 2, j − 2) has one argmax class."""
     h, w = best.shape
     out = np.zeros((h + 2, w + 2), np.bool_)
     for i in range(h + 2):
@@ -76,8 +76,9 @@ def guided_labels(
 
     ``logits``: (h, w, C) float32 channels-last head output, ``best`` its argmax; ``depth``: (H, W) float32
     metres, 0 where unknown; ``sample_depth``: (h, w) float32, the depth at each head sample's centre; the row and
-    column taps from _taps. The depth weight is the rational (1 + u²)⁻² of u = Δz/(σ_r·z), a Gaussian's shape near
-    0 with no exp per sample (u = 20, another surface at 2 m with σ_r 0.05 at 2 m: 1.5e-5)."""
+    column taps from _taps. The depth weight is the rational (1 + u²)⁻² of u = Δz/(σ_r·z): about exp(−2u²) near 0
+    (a Gaussian of σ_r·z/2) with no exp per sample, 6.2e-6 at u = 20 (another surface 2 m behind a pixel at 2 m,
+    σ_r 0.05)."""
     nclass = logits.shape[2]
     rows, cols = depth.shape
     uniform = _uniform_windows(best)
@@ -127,7 +128,10 @@ def sample_centre_depth(depth: np.ndarray, h: int, w: int) -> np.ndarray:
 
 
 def depth_guided_class_image(logits_hwc: np.ndarray, depth: np.ndarray, relative_sigma: float) -> np.ndarray:
-    """(H, W) uint8 argmax class of (h, w, C) channels-last logits upsampled to ``depth``'s size, guided by it."""
+    """(H, W) uint8 argmax class of (h, w, C) channels-last logits upsampled to ``depth``'s size, guided by it
+    (``relative_sigma`` σ_r > 0)."""
+    if not relative_sigma > 0:
+        raise ValueError(f"depth-guided upsampling needs a relative depth scale > 0, got {relative_sigma}")
     logits = np.ascontiguousarray(logits_hwc, np.float32)
     z = np.ascontiguousarray(np.nan_to_num(depth, nan=0.0, posinf=0.0, neginf=0.0), np.float32)
     (h, w), (rows, cols) = logits.shape[:2], z.shape

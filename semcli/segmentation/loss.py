@@ -39,9 +39,11 @@ MIN_CLASS_SHARE = 1e-4
 
 
 def balanced_class_weights(shares: Sequence[float], balance: float) -> list[float]:
-    """Per-class cross-entropy weights w_c ∝ f_c^-balance from pixel shares f_c (background first), scaled so that
-    Σ f_c w_c = 1: the mean weight of a pixel stays 1, rare classes (doors: ~1% of pixels) count more. balance 0 is
-    plain cross-entropy, 0.5 inverse square-root frequency, 1 inverse frequency (every class's total weight equal)."""
+    """Per-class cross-entropy weights w_c ∝ f_c^-balance from pixel shares f_c (background first; a share below
+    MIN_CLASS_SHARE counts as that), scaled so that Σ f_c w_c = 1, so each reads against an average pixel's 1 (the
+    loss is a weighted mean and does not depend on the scale). Rare classes (doors: ~2% of pixels) count more;
+    balance 0 is plain cross-entropy, 0.5 inverse square-root frequency, 1 inverse frequency (every class's total
+    weight equal)."""
     f = torch.tensor([max(float(s), MIN_CLASS_SHARE) for s in shares], dtype=torch.float64)
     w = f.pow(-balance)
     return (w / (f * w).sum()).tolist()

@@ -76,7 +76,7 @@ class TrainConfig(BaseModel):
     checkpoint's replaces its head with a fresh one."""
     trainable: Literal["all", "semantic"] = "all"
     """semantic: train only the semantic head on a trained model (--from), the rest frozen; best.pt by validation
-    pixel accuracy of the class image."""
+    pixel accuracy of the class image (mean IoU with class_balance)."""
     epochs: int = Field(12, ge=1)
     batch_size: int = Field(8, ge=1)
     optimizer: Literal["sgd", "adamw"] = "sgd"
@@ -371,11 +371,11 @@ class Trainer:
         if not self.model.dense_semantic:
             raise InputError("--class-balance weights a dense semantic head (--semantic-convs N, N > 0)")
         c = self.config
-        covered, pixels = np.zeros(len(self.classes) + 1), 0
+        covered, images = np.zeros(len(self.classes) + 1), 0
         for root in (c.data, *c.extra_data):
             shares, n = class_pixel_shares(root, c.train_split, self.classes)
-            covered, pixels = covered + shares * n, pixels + n
-        return balanced_class_weights(covered / max(pixels, 1), c.class_balance)
+            covered, images = covered + shares * n, images + n
+        return balanced_class_weights(covered / max(images, 1), c.class_balance)
 
     def _val_set(self, size: int) -> CocoSegmentation | None:
         split = self.config.val_split
