@@ -1,6 +1,7 @@
 """Segmentation speed on this CPU with 2 threads: model forward per config at its input size, post-processing of
 a frame with 10 instances at 640x480, the lite model's whole frame (resize + model + post-processing), and the
-shipped checkpoint's class image at 848x480 as build-map makes it (bilinear and depth-guided labels)."""
+shipped checkpoint's class image at 848x480 as build-map makes it (bilinear and depth-guided labels), and that
+upsampling alone on a real frame."""
 
 from __future__ import annotations
 
@@ -13,7 +14,9 @@ from semcli.segmentation.config import load_model_config
 from semcli.segmentation.postprocess import postprocess
 from semcli.segmentation.predictor import Predictor
 from semcli.segmentation.preprocess import to_tensor
+from semcli.segmentation.semantic_head import dense_class_image
 from semcli.segmentation.yolact import Yolact, build_model
+from semcli.session.frames import Source
 
 CONFIGS = ["yolact_res2net_lite", "yolact_r50", "yolact_res2net50"]
 IMAGE_SIZE = (480, 640)
@@ -88,3 +91,18 @@ def test_shipped_class_image_848x480(benchmark, depth_guide: float) -> None:
     depth = np.broadcast_to(np.linspace(4.0, 1.0, 480, dtype=np.float32)[:, None], (480, 848))
     image = benchmark.pedantic(predictor.class_image, args=(rgb, depth, depth_guide), rounds=20, warmup_rounds=2)
     assert image.shape == (480, 848)
+
+
+@pytest.mark.parametrize("depth_guide", [0.0, 0.05])
+def test_dense_labels_of_a_sample_frame(benchmark, depth_guide: float) -> None:
+    """The class image's upsampling alone, plain or depth-guided, on the dense head's logits of a real frame: the
+    sample session's frame 20 (640x360; stairs, floor, walls and a person's leg, so class edges of every kind)."""
+    predictor = Predictor.from_checkpoint(REPO_ROOT / "sample_data" / "segmenter.pt")
+    frame = next(f for f in Source(REPO_ROOT / "sample_data" / "session.mcap").frames() if f.index == 20)
+    with torch.inference_mode():
+        logits = predictor.model(to_tensor(frame.color, predictor.cfg.input_size))["segm"][0]
+    shape = frame.color.shape[:2]
+    image = benchmark.pedantic(
+        dense_class_image, args=(logits, shape, frame.depth, depth_guide), rounds=50, warmup_rounds=2
+    )
+    assert image.shape == shape
