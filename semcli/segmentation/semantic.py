@@ -6,9 +6,12 @@ Class ids follow the predictor's class image: 0 background, class index + 1 for 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
-from pycocotools.coco import COCO
+
+if TYPE_CHECKING:  # the metrics are numpy alone: build-map's report uses them without loading pycocotools
+    from pycocotools.coco import COCO
 
 
 def ground_truth_class_image(coco: COCO, image_id: int, labels: Mapping[int, int]) -> np.ndarray:
