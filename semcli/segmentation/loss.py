@@ -52,7 +52,8 @@ def balanced_class_weights(shares: Sequence[float], balance: float) -> list[floa
 class YolactLoss(nn.Module):
     """``forward(preds, targets)`` -> {"class", "box", "mask", "semantic", "total"} (shapes: Yolact.forward;
     targets as CocoSegmentation's). ``semantic_only``: just the semantic term (training the head alone);
-    ``class_weights``: the dense head's per-class cross-entropy weights (background first), None for equal ones."""
+    ``class_weights``: the dense head's per-class cross-entropy weights (background first), None for equal ones; a
+    buffer, so ``.to(device)`` moves them with the module."""
 
     def __init__(
         self, cfg: ModelConfig, *, semantic_only: bool = False, class_weights: Sequence[float] | None = None
@@ -143,5 +144,4 @@ class YolactLoss(nn.Module):
         want = torch.stack(
             [class_targets(t["masks"].to(segm.device), t["labels"].to(segm.device), size) for t in targets]
         )
-        weights = None if self.class_weights is None else self.class_weights.to(segm.device)
-        return functional.cross_entropy(segm.float(), want, weight=weights)
+        return functional.cross_entropy(segm.float(), want, weight=self.class_weights)
