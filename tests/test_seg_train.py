@@ -16,6 +16,7 @@ from typer.testing import CliRunner
 from semcli.classes import SEGMENTATION_CLASSES
 from semcli.cli import app
 from semcli.errors import InputError
+from semcli.machine import numpy_simd
 from semcli.segmentation.checkpoint import load_checkpoint, save_checkpoint
 from semcli.segmentation.config import load_model_config
 from semcli.segmentation.predictor import Predictor
@@ -111,6 +112,8 @@ def test_overfit_reaches_mask_ap50(tmp_path: Path, tiny_yaml: Path) -> None:
     run = tmp_path / "run"
     for name in ("last.pt", "best.pt", "results.csv", "loss.png", "map.png", "config.json", "environment.json"):
         assert (run / name).is_file(), name
+    env = json.loads((run / "environment.json").read_text())  # what decides whether another machine's run is bitwise
+    assert env["torch_cpu_capability"] == torch.backends.cpu.get_cpu_capability() and env["numpy_simd"] == numpy_simd()
     result = CliRunner().invoke(app, ["eval", "--model", str(run / "best.pt"), "--data", str(data), "--split", "train"])
     assert result.exit_code == 0, result.output
     metrics = json.loads((run / "eval_train" / "metrics.json").read_text())

@@ -64,16 +64,17 @@ def test_constant_durations_and_single_frame() -> None:
 def test_machine_names_the_gpu_of_a_loaded_torch_and_none_without() -> None:
     """The GPU and torch threads come from torch only where it is loaded (a stand-in module here)."""
     cuda = types.SimpleNamespace(is_available=lambda: True, get_device_name=lambda i: f"Fake GPU {i}")
-    fake = types.SimpleNamespace(cuda=cuda, get_num_threads=lambda: 7)
+    backends = types.SimpleNamespace(cpu=types.SimpleNamespace(get_cpu_capability=lambda: "AVX2"))
+    fake = types.SimpleNamespace(cuda=cuda, backends=backends, get_num_threads=lambda: 7)
     with pytest.MonkeyPatch.context() as mp:
         mp.setitem(sys.modules, "torch", fake)
         m = machine_info()
-        assert (m["gpu"], m["torch_threads"]) == ("Fake GPU 0", 7)
+        assert (m["gpu"], m["torch_threads"], m["torch_cpu_capability"]) == ("Fake GPU 0", 7, "AVX2")
         mp.setattr(cuda, "is_available", lambda: False)
         assert machine_info()["gpu"] == "none"
         mp.delitem(sys.modules, "torch")
         m = machine_info()
-        assert (m["gpu"], m["torch_threads"]) == ("none", None)
+        assert (m["gpu"], m["torch_threads"], m["torch_cpu_capability"]) == ("none", None, None)
     assert m["logical_cpus"] == os.cpu_count() and m["numba_threads"] == numba.get_num_threads()
 
 

@@ -12,11 +12,12 @@ import os
 import platform
 import sys
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 from rich.table import Table
+
+from semcli.machine import cpu_model, numpy_simd, torch_cpu_capability
 
 STAGES: tuple[str, ...] = ("segmentation", "cloud", "height", "fusion")
 """Stage keys in pipeline order (the columns of the runner's duration array)."""
@@ -99,15 +100,6 @@ def summarize(
     return TimingReport(int(ns.shape[0]), per_stage, total, rate, machine, skip, warm_ms, read)
 
 
-def _cpu_model() -> str:
-    cpuinfo = Path("/proc/cpuinfo")
-    if cpuinfo.is_file():
-        for line in cpuinfo.read_text(errors="replace").splitlines():
-            if line.lower().startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    return platform.processor() or platform.machine()
-
-
 def machine_info() -> dict[str, Any]:
     """The machine and thread settings a run was timed on: CPU, cores, numba/torch threads, GPU in use."""
     import numba
@@ -118,7 +110,9 @@ def machine_info() -> dict[str, Any]:
     if torch is not None and torch.cuda.is_available():
         gpu = torch.cuda.get_device_name(0)
     return {
-        "cpu": _cpu_model(),
+        "cpu": cpu_model(),
+        "numpy_simd": numpy_simd(),
+        "torch_cpu_capability": torch_cpu_capability(),
         "physical_cores": psutil.cpu_count(logical=False),
         "logical_cpus": os.cpu_count(),
         "cpus_available": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count(),

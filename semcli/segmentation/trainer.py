@@ -31,6 +31,7 @@ from torch.utils.data import DataLoader
 
 from semcli.atomic import atomic_path, write_json
 from semcli.errors import InputError, SemcliError
+from semcli.machine import cpu_model, numpy_simd, torch_cpu_capability
 from semcli.segmentation.check import check_split, class_pixel_shares, report_table
 from semcli.segmentation.checkpoint import capture_rng, load_checkpoint, restore_rng, save_checkpoint
 from semcli.segmentation.config import ModelConfig, load_model_config, model_config_from_dict
@@ -142,17 +143,14 @@ def seed_everything(seed: int) -> None:
 
 def environment(device: str, world: int) -> dict[str, Any]:
     """Versions and hardware of this run (saved as environment.json)."""
-    cpu = platform.processor()
-    cpuinfo = Path("/proc/cpuinfo")
-    if cpuinfo.is_file():
-        names = [ln.split(":", 1)[1].strip() for ln in cpuinfo.read_text().splitlines() if ln.startswith("model name")]
-        cpu = names[0] if names else cpu
     env = {
         "python": sys.version.split()[0],
         "torch": torch.__version__,
         "numpy": np.__version__,
         "platform": platform.platform(),
-        "cpu": cpu,
+        "cpu": cpu_model(),
+        "numpy_simd": numpy_simd(),
+        "torch_cpu_capability": torch_cpu_capability(),
         "cpu_count": os.cpu_count(),
         "torch_threads": torch.get_num_threads(),
         "device": device,
