@@ -117,7 +117,7 @@ def test_the_merged_halves_of_a_session_are_its_map_bit_for_bit(
     points = [f"{r['points_fused']:,}" for r in rows]
     assert f"first.mcap 3/3 {points[0]} 0" in table and f"second.mcap 3/3 {points[1]} 0" in table
     assert f"all 6/6 {totals['points_fused']:,} 0" in table
-    assert "one map of 2 sessions" in out
+    assert "one map of 2 sessions" in " ".join(out.split())  # rich wraps the line where the temp path ends
 
 
 def test_sessions_in_different_map_frames_are_refused_naming_both(
