@@ -7,6 +7,7 @@ from __future__ import annotations
 import platform
 import sys
 from pathlib import Path
+from typing import Any
 
 
 def cpu_model() -> str:
@@ -31,3 +32,9 @@ def torch_cpu_capability() -> str | None:
     loaded (importing it only to ask costs seconds)."""
     torch = sys.modules.get("torch")
     return None if torch is None else str(torch.backends.cpu.get_cpu_capability())
+
+
+def vector_units() -> dict[str, Any]:
+    """The CPU and the instruction sets in use, the part of a run's machine record (environment.json,
+    timing.json) that says whether another machine's run can match it bit for bit."""
+    return {"cpu": cpu_model(), "numpy_simd": numpy_simd(), "torch_cpu_capability": torch_cpu_capability()}

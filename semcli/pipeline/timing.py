@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from rich.table import Table
 
-from semcli.machine import cpu_model, numpy_simd, torch_cpu_capability
+from semcli.machine import vector_units
 
 STAGES: tuple[str, ...] = ("segmentation", "cloud", "height", "fusion")
 """Stage keys in pipeline order (the columns of the runner's duration array)."""
@@ -110,9 +110,7 @@ def machine_info() -> dict[str, Any]:
     if torch is not None and torch.cuda.is_available():
         gpu = torch.cuda.get_device_name(0)
     return {
-        "cpu": cpu_model(),
-        "numpy_simd": numpy_simd(),
-        "torch_cpu_capability": torch_cpu_capability(),
+        **vector_units(),
         "physical_cores": psutil.cpu_count(logical=False),
         "logical_cpus": os.cpu_count(),
         "cpus_available": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count(),

@@ -31,7 +31,7 @@ from torch.utils.data import DataLoader
 
 from semcli.atomic import atomic_path, write_json
 from semcli.errors import InputError, SemcliError
-from semcli.machine import cpu_model, numpy_simd, torch_cpu_capability
+from semcli.machine import vector_units
 from semcli.segmentation.check import check_split, class_pixel_shares, report_table
 from semcli.segmentation.checkpoint import capture_rng, load_checkpoint, restore_rng, save_checkpoint
 from semcli.segmentation.config import ModelConfig, load_model_config, model_config_from_dict
@@ -148,9 +148,7 @@ def environment(device: str, world: int) -> dict[str, Any]:
         "torch": torch.__version__,
         "numpy": np.__version__,
         "platform": platform.platform(),
-        "cpu": cpu_model(),
-        "numpy_simd": numpy_simd(),
-        "torch_cpu_capability": torch_cpu_capability(),
+        **vector_units(),
         "cpu_count": os.cpu_count(),
         "torch_threads": torch.get_num_threads(),
         "device": device,
