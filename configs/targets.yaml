@@ -43,7 +43,8 @@ noisy_session:                    # mapped with --set fusion.registration=true (
 
 # The shipped segmenter (issue 8), checked by tests/test_segmenter_regression.py. Issue 8's targets met (README,
 # "Segmentation"): `make demo` semantic cell accuracy >= 90% (94.4%), ground IoU >= 90% (93.9%) and stairs IoU >= 85%
-# (90.8%), the seed-11 session >= 85% (88.3%). Not met: person/door >= 50% (with the recorded labels the map's person
+# (90.8%; a replay of its training on another machine gave 74.8%: sample_data/README.md, the last section), the
+# seed-11 session >= 85% (88.3%). Not met: person/door >= 50% (with the recorded labels the map's person
 # IoU is 40.9%: the bar is beyond the fusion, not only the segmenter); the test split's mask mAP >= 35%, AP50 >=
 # 65%, per-pixel semantic accuracy >= 92% (sample_data/README.md records where the training runs stand). The bars below
 # are not the measured figures minus a margin: each says what a map user relies on, against references that do not
