@@ -28,7 +28,7 @@ from semcli.segmentation.predictor import Predictor, class_image, painted_labels
 from semcli.segmentation.preprocess import to_tensor
 from semcli.segmentation.semantic import ground_truth_class_image
 from semcli.segmentation.semantic_head import class_targets, dense_class_image
-from semcli.segmentation.trainer import TrainConfig, Trainer, with_semantic_convs
+from semcli.segmentation.trainer import TrainConfig, Trainer, with_semantic_head
 from semcli.segmentation.yolact import build_model
 
 CLASSES = list(SEGMENTATION_CLASSES)
@@ -46,7 +46,7 @@ def tiny_yaml(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_dense_head_gives_background_and_class_logits_at_stride_4_in_eval_too() -> None:
-    cfg = with_semantic_convs(load_model_config("yolact_res2net_lite"), 2)
+    cfg = with_semantic_head(load_model_config("yolact_res2net_lite"), 2)
     model = build_model(cfg, num_classes=4)
     with torch.no_grad():
         for training in (True, False):
@@ -55,7 +55,7 @@ def test_dense_head_gives_background_and_class_logits_at_stride_4_in_eval_too() 
 
 def test_remap_classes_keeps_the_dense_heads_background_and_shared_rows() -> None:
     torch.manual_seed(0)
-    model = build_model(with_semantic_convs(load_model_config("yolact_res2net_lite"), 1), 4)
+    model = build_model(with_semantic_head(load_model_config("yolact_res2net_lite"), 1), 4)
     old = model.semantic.classify.weight.detach().clone()
     model.remap_classes(CLASSES, ["car", "person"])
     new = model.semantic.classify.weight.detach()
@@ -88,7 +88,7 @@ def test_class_targets_downsample_by_nearest_pixel_centres() -> None:
 
 def test_class_image_takes_stuff_from_the_dense_head_and_things_from_the_masks() -> None:
     """ground/stairs from the head; person and door masks painted over it; a ground mask does not overrule it."""
-    cfg = with_semantic_convs(load_model_config("yolact_res2net_lite"), 1)
+    cfg = with_semantic_head(load_model_config("yolact_res2net_lite"), 1)
     logits = torch.full((1, 5, 4, 6), -5.0)
     logits[0, 1, :2] = 5.0  # ground on top
     logits[0, 2, 2:] = 5.0  # stairs below

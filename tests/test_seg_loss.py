@@ -10,7 +10,7 @@ import torch
 
 from semcli.segmentation.config import load_model_config
 from semcli.segmentation.loss import YolactLoss, balanced_class_weights, hard_negatives
-from semcli.segmentation.trainer import with_semantic_convs
+from semcli.segmentation.trainer import with_semantic_head
 from semcli.segmentation.yolact import build_model
 
 
@@ -99,7 +99,7 @@ def test_balanced_class_weights_by_hand() -> None:
 
 def test_class_weights_make_the_dense_loss_a_weighted_mean_of_pixel_losses() -> None:
     """Two pixels, background and ground, logits by hand: the loss is (w0·l0 + w1·l1) / (w0 + w1), l = −log softmax."""
-    cfg = with_semantic_convs(load_model_config("yolact_res2net_lite"), 1)
+    cfg = with_semantic_head(load_model_config("yolact_res2net_lite"), 1)
     logits = torch.tensor([[2.0, 0.0, 0.5, 0.0, 0.0], [1.0, 0.2, 0.0, 0.0, 0.0]]).T.reshape(1, 5, 1, 2)
     target = [{"masks": torch.tensor([[[0.0, 1.0]]]), "labels": torch.tensor([0])}]  # pixel 1 is ground (id 1)
     l0 = -math.log(math.exp(2.0) / (math.exp(2.0) + math.exp(0.5) + 3))

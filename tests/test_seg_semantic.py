@@ -57,6 +57,13 @@ def test_ground_truth_paints_in_annotation_id_order(one_image_set: CocoSegmentat
     np.testing.assert_array_equal(truth, expected)
 
 
+class _NoNetwork(torch.nn.Module):
+    """Stands in for the network, whose outputs the fake post-processing below ignores."""
+
+    def forward(self, images: torch.Tensor, depth: torch.Tensor | None = None) -> torch.Tensor:
+        return images
+
+
 def test_eval_semantic_metrics_are_the_analytic_counts(
     one_image_set: CocoSegmentation, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -73,7 +80,7 @@ def test_eval_semantic_metrics_are_the_analytic_counts(
         return [Detections(labels[keep], scores[keep], boxes[keep], masks[keep])]
 
     monkeypatch.setattr(evaluation, "postprocess", fake_postprocess)
-    model = torch.nn.Identity()
+    model = _NoNetwork()
     model.cfg = load_model_config("yolact_res2net_lite")  # no dense semantic head: the class image is the masks'
     _, inference = evaluation.evaluate(model, one_image_set, class_threshold=0.3)
     semantic = evaluation.semantic_summary(inference, one_image_set.classes)

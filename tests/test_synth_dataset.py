@@ -97,9 +97,23 @@ def test_splits_share_no_image_and_no_scene(dataset: Path) -> None:
 def test_same_seed_same_files(dataset: Path, tmp_path: Path) -> None:
     spec = DatasetSpec(seed=5, split=(2, 0, 0), images_per_scene=2, width=160, height=90)
     write_dataset(tmp_path, spec)
-    for name in ("00000_00.jpg", "00000_01.jpg", "00000_01_class.png", "00000_01_instance.png"):
-        folder = "train" if name.endswith(".jpg") else "labels/train"
+    for name in ("00000_00.jpg", "00000_01.jpg", "00000_01_class.png", "00000_01_instance.png", "00000_01.png"):
+        folder = "train" if name.endswith(".jpg") else "labels/train" if "_" in name[6:] else "depth/train"
         assert (tmp_path / folder / name).read_bytes() == (dataset / folder / name).read_bytes()
+
+
+def test_depth_beside_each_image_is_its_ray_cast_z_in_millimetres(dataset: Path) -> None:
+    """depth/{split}/{stem}.png: uint16 mm at the image's size, a surface (1 cm to 30 m away) behind every labelled
+    pixel."""
+    for split in ("train", "val", "test"):
+        coco = _coco(dataset, split)
+        for img in coco.loadImgs(coco.getImgIds()):
+            stem = img["file_name"].removesuffix(".jpg")
+            with Image.open(dataset / "depth" / split / f"{stem}.png") as d:
+                depth = np.array(d)
+            cls, _ = _labels(dataset, split, img["file_name"])
+            assert depth.dtype == np.uint16 and depth.shape == (img["height"], img["width"])
+            assert np.all((depth[cls > 0] >= 10) & (depth[cls > 0] <= 30000))
 
 
 def test_basic_domain_is_the_first_generator(tmp_path: Path) -> None:

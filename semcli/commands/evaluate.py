@@ -53,7 +53,8 @@ def command(
     console = wide_console()
     split = split or default_eval_split(data)
     predictor = Predictor.from_checkpoint(model, device=device)
-    dataset = CocoSegmentation(data, split, predictor.classes, predictor.cfg.input_size)
+    depth = predictor.cfg.semantic_head.depth_inputs
+    dataset = CocoSegmentation(data, split, predictor.classes, predictor.cfg.input_size, depth=depth)
     metrics, inference = evaluate(
         predictor.model, dataset, score_threshold=score_threshold, warmup=warmup, device=device
     )

@@ -34,6 +34,12 @@ SEMANTIC_CONVS = typer.Option(
     min=0,
     help="Replace the semantic head: 0 YOLACT's auxiliary conv, N a dense head of N convs whose labels build-map uses.",
 )
+DEPTH_INPUTS = typer.Option(
+    None,
+    "--depth-inputs/--no-depth-inputs",
+    help="The dense semantic head also reads each image's depth (the data set's depth/ folder; needs --no-augment).",
+    show_default=False,
+)
 TRAINABLE = typer.Option(
     "all", "--trainable", help="all, or semantic: only the semantic head, on the frozen model from --from."
 )
@@ -138,6 +144,7 @@ def train_command(
     warmup_iters: int = WARMUP,
     input_size: int = SIZE,
     semantic_convs: int = SEMANTIC_CONVS,
+    depth_inputs: bool = DEPTH_INPUTS,
     trainable: str = TRAINABLE,
     class_balance: float = CLASS_BALANCE,
     patience: int = PATIENCE,

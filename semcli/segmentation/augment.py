@@ -163,3 +163,21 @@ def augment(sample: Sample, size: int, mean_rgb: np.ndarray, rng: np.random.Gene
     sample = Sample(photometric_distort(sample.image, rng), sample.boxes, sample.labels, sample.masks)
     sample = mirror(random_crop(expand(sample, mean_rgb, rng, max_side=2 * size), rng), rng)
     return resize(sample, size)
+
+
+DEPTH_DROP = 0.15
+"""Share of training images whose depth is withheld whole, so a depth-aware head still labels RGB-only images."""
+DEPTH_HOLES = 0.05
+"""Share of the remaining cells made unknown (the D455's holes at edges, dark and glossy surfaces)."""
+DEPTH_LOG_NOISE = 0.01
+"""σ of per-cell multiplicative noise (ln z): a D455 measures ~1% at 3 m, about this after the grid's averaging."""
+
+
+def corrupt_depth(grid: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """A training image's depth grid (metres, 0 unknown) as a sensor would give it: all unknown for DEPTH_DROP of
+    the images, else DEPTH_HOLES of the cells unknown and the rest scaled by exp(N(0, DEPTH_LOG_NOISE))."""
+    if rng.random() < DEPTH_DROP:
+        return np.zeros_like(grid)
+    kept = rng.random(grid.shape) >= DEPTH_HOLES
+    noise = np.exp(rng.normal(0.0, DEPTH_LOG_NOISE, grid.shape))
+    return np.where(kept, grid * noise, 0.0).astype(np.float32)

@@ -48,6 +48,9 @@ class SemanticHeadConfig(_Strict):
     convs: int = Field(0, ge=0)
     channels: int = Field(64, ge=8)
     instance_classes: tuple[str, ...] = ("person", "door")
+    depth_inputs: bool = False
+    """The dense head also reads the depth aligned to the image (semantic_head.depth_features), unknown (zeros)
+    where a frame or data set has none."""
 
 
 class ModelConfig(_Strict):

@@ -2,7 +2,9 @@
 
 Two layouts are read: DIR/annotations/instances_{split}.json with images in DIR/{split}/ (the synthetic sets) and
 the COCO 2017 one, DIR/annotations/instances_{split}2017.json with DIR/{split}2017/. Categories are matched to the
-model's class list by name, so COCO's "person" becomes our "person"; other categories are ignored.
+model's class list by name, so COCO's "person" becomes our "person"; other categories are ignored. The synthetic
+sets also hold each image's depth (DIR/depth/{split}/{stem}.png, 16-bit millimetres), the input of a depth-aware
+semantic head; a set without that folder (COCO) gives unknown depth.
 """
 
 from __future__ import annotations
@@ -22,9 +24,12 @@ from pycocotools import mask as mask_utils
 from pycocotools.coco import COCO
 from torch.utils.data import ConcatDataset, Dataset
 
-from semcli.errors import InputError
-from semcli.segmentation.augment import Sample, augment, resize
-from semcli.segmentation.preprocess import MEAN, to_tensor
+from semcli.errors import InputError, first_line
+from semcli.segmentation.augment import Sample, augment, corrupt_depth, resize
+from semcli.segmentation.preprocess import DEPTH_GRID_STRIDE, MEAN, depth_grid, to_tensor
+
+DEPTH_FOLDER = "depth"
+"""DIR/depth/{split}/{image stem}.png: an image's depth, uint16 millimetres, 0 unknown (semcli synth --dataset)."""
 
 
 @dataclass(frozen=True)
@@ -127,6 +132,11 @@ def annotation_mask(segmentation: Any, height: int, width: int) -> np.ndarray:
     return np.ascontiguousarray(mask_utils.decode(rle), dtype=np.uint8)
 
 
+def depth_path(files: SplitFiles, file_name: str) -> Path:
+    """Where the depth of an image record lives: DIR/depth/{split}/{stem}.png beside DIR/{split}/."""
+    return files.images.parent / DEPTH_FOLDER / files.images.name / f"{Path(file_name).stem}.png"
+
+
 def image_path(files: SplitFiles, file_name: str) -> Path:
     """Resolve an image record's file_name against the split's image folder (or the data-set root)."""
     direct = files.images / file_name
@@ -139,9 +149,11 @@ def image_path(files: SplitFiles, file_name: str) -> Path:
 class CocoSegmentation(Dataset):
     """One split of a COCO-format data set as (image tensor, target, meta) at the square network input size.
 
-    target is dict(boxes (N,4) x1y1x2y2 normalised, labels (N,) int64 class index, masks (N,S,S) float);
-    meta is dict(image_id, height, width). Training samples are augmented with a generator seeded by
-    (seed, epoch, index), so a run is reproducible and a resumed run sees the same samples.
+    target is dict(boxes (N,4) x1y1x2y2 normalised, labels (N,) int64 class index, masks (N,S,S) float), with
+    ``depth`` also depth (1, S/4, S/4) metres (preprocess.depth_grid; zeros where the set has no depth folder), an
+    input of a depth-aware head rather than a target; meta is dict(image_id, height, width). Training samples are
+    augmented with a generator seeded by (seed, epoch, index), so a run is reproducible and a resumed run sees the
+    same samples; ``depth_noise`` corrupts the depth grid likewise (augment.corrupt_depth), augmented or not.
     """
 
     def __init__(
@@ -153,8 +165,17 @@ class CocoSegmentation(Dataset):
         *,
         train: bool = False,
         seed: int = 0,
+        depth: bool = False,
+        depth_noise: bool = False,
     ) -> None:
+        if depth and train:
+            raise InputError(
+                "a depth-aware semantic head trains without augmentation (--no-augment): the crops and "
+                "flips do not move the depth yet"
+            )
         self.files = split_files(data_dir, split)
+        self.depth, self.depth_noise = depth, depth_noise
+        self.has_depth = (self.files.images.parent / DEPTH_FOLDER / self.files.images.name).is_dir()
         self.coco = load_coco(self.files.annotations)
         self.classes = list(classes)
         self.labels = category_to_label(self.coco, self.classes)
@@ -203,6 +224,29 @@ class CocoSegmentation(Dataset):
         )
         return rgb, sample
 
+    def load_depth(self, index: int, shape: tuple[int, int]) -> np.ndarray | None:
+        """(H, W) float32 metres of an image (None where the set has no depth folder); InputError naming the file
+        when it is missing, unreadable or not the image's size."""
+        if not self.has_depth:
+            return None
+        path = depth_path(self.files, self.coco.imgs[self.image_ids[index]]["file_name"])
+        try:
+            raw = np.asarray(Image.open(path))
+        except OSError as exc:
+            raise InputError(f"{path}: cannot read depth image ({first_line(exc)})") from exc
+        if raw.shape != shape or raw.dtype != np.uint16:
+            raise InputError(f"{path}: expected {shape[1]}x{shape[0]} 16-bit depth, got {raw.shape} {raw.dtype}")
+        return raw.astype(np.float32) / 1000.0
+
+    def _depth_input(self, index: int, shape: tuple[int, int]) -> torch.Tensor:
+        """The (1, g, g) depth grid of an image, corrupted with ``depth_noise``; zeros without depth."""
+        g = self.input_size // DEPTH_GRID_STRIDE
+        depth = self.load_depth(index, shape)
+        grid = np.zeros((g, g), np.float32) if depth is None else depth_grid(depth, self.input_size)
+        if self.depth_noise:
+            grid = corrupt_depth(grid, np.random.default_rng([self.seed, self.epoch, index, 1]))
+        return torch.from_numpy(grid)[None]
+
     def __getitem__(self, index: int) -> tuple[torch.Tensor, dict[str, torch.Tensor], dict[str, int]]:
         rgb, sample = self.load(index)
         if self.train:
@@ -216,6 +260,8 @@ class CocoSegmentation(Dataset):
             "labels": torch.from_numpy(sample.labels).long(),
             "masks": torch.from_numpy(sample.masks).float(),
         }
+        if self.depth:
+            target["depth"] = self._depth_input(index, rgb.shape[:2])
         meta = {"image_id": int(self.image_ids[index]), "height": rgb.shape[0], "width": rgb.shape[1]}
         return image, target, meta
 

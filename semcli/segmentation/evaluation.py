@@ -150,12 +150,13 @@ def run_inference(
     category_ids = dataset.category_ids()
     painted = painted_labels(model.cfg, dataset.classes)
     for index in range(len(dataset)):
-        image, _, meta = dataset[index]
+        image, target, meta = dataset[index]
         batch = image[None].to(device)
+        depth = target["depth"][None].to(device) if "depth" in target else None
         for _ in range(warmup if index == 0 else 0):
-            postprocess(model(batch), [(meta["height"], meta["width"])], score_threshold, top_k, nms_iou)
+            postprocess(model(batch, depth), [(meta["height"], meta["width"])], score_threshold, top_k, nms_iou)
         t0 = time.perf_counter()
-        preds = model(batch)
+        preds = model(batch, depth)
         t1 = time.perf_counter()
         det = postprocess(preds, [(meta["height"], meta["width"])], score_threshold, top_k, nms_iou)[0]
         t2 = time.perf_counter()

@@ -12,7 +12,7 @@ from semcli.errors import InputError, first_line
 from semcli.segmentation.checkpoint import load_checkpoint
 from semcli.segmentation.config import ModelConfig, model_config_from_dict
 from semcli.segmentation.postprocess import Detections, postprocess
-from semcli.segmentation.preprocess import to_tensor
+from semcli.segmentation.preprocess import depth_tensor, to_tensor
 from semcli.segmentation.semantic_head import dense_class_image
 from semcli.segmentation.yolact import Yolact, build_model
 
@@ -85,11 +85,16 @@ class Predictor:
             raise InputError(f"checkpoint {path}: weights do not match its model_config ({first_line(exc)})") from exc
         return cls(model, cfg, classes, device, score_threshold)
 
-    def _infer(self, rgb: np.ndarray, labels: list[int] | None = None) -> tuple[dict[str, torch.Tensor], Detections]:
+    def _infer(
+        self, rgb: np.ndarray, labels: list[int] | None = None, depth: np.ndarray | None = None
+    ) -> tuple[dict[str, torch.Tensor], Detections]:
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
             raise InputError(f"predictor: expected an (H, W, 3) uint8 RGB image, got {rgb.shape} {rgb.dtype}")
+        grid = None
+        if self.cfg.semantic_head.depth_inputs and depth is not None and depth.shape == rgb.shape[:2]:
+            grid = depth_tensor(depth, self.cfg.input_size).to(self.device)
         with torch.inference_mode():
-            preds = self.model(to_tensor(rgb, self.cfg.input_size).to(self.device))
+            preds = self.model(to_tensor(rgb, self.cfg.input_size).to(self.device), grid)
             dets = postprocess(preds, [rgb.shape[:2]], score_threshold=self.score_threshold, labels=labels)[0]
             return preds, dets
 
@@ -99,7 +104,8 @@ class Predictor:
 
     def class_image(self, rgb: np.ndarray, depth: np.ndarray | None = None, depth_guide: float = 0.0) -> np.ndarray:
         """(H, W) uint8 per-pixel class: index in ``classes`` + 1, 0 background (see ``class_image``; ``depth``: (H, W)
-        metres aligned to ``rgb``); masks are made only for the classes it paints."""
-        preds, dets = self._infer(rgb, painted_labels(self.cfg, self.classes))
+        metres aligned to ``rgb``, the guide and, for a depth-aware head, its input); masks are made only for the
+        classes it paints."""
+        preds, dets = self._infer(rgb, painted_labels(self.cfg, self.classes), depth)
         with torch.inference_mode():
             return class_image(preds, dets, rgb.shape[:2], self.cfg, self.classes, depth, depth_guide)

@@ -45,3 +45,27 @@ def to_tensor(rgb: np.ndarray, input_size: int) -> Tensor:
         image = image.copy()
     x = torch.from_numpy(image).permute(2, 0, 1)[None].float()
     return normalize(x)
+
+
+DEPTH_GRID_STRIDE = 4
+"""The depth input of a depth-aware semantic head is sampled at stride 4 of the square input (its output grid)."""
+MIN_VALID_SHARE = 0.5
+"""A depth grid cell is known when at least this share of its pixels have depth (else 0: unknown)."""
+
+
+def depth_grid(depth: np.ndarray, input_size: int) -> np.ndarray:
+    """(H, W) metres (0 unknown) aligned to the image -> (g, g) float32 mean depth of the known pixels of each cell of
+    the square input's stride-4 grid (g = input_size // 4; the image is stretched to the square as to_tensor does),
+    0 where fewer than MIN_VALID_SHARE of a cell's pixels are known: averaging unknown pixels in would pull a
+    cell's depth towards the camera."""
+    g = input_size // DEPTH_GRID_STRIDE
+    d = np.nan_to_num(np.asarray(depth, np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+    known = (d > 0).astype(np.float32)
+    total = cv2.resize(d * known, (g, g), interpolation=cv2.INTER_AREA)
+    share = cv2.resize(known, (g, g), interpolation=cv2.INTER_AREA)
+    return np.where(share >= MIN_VALID_SHARE, total / np.maximum(share, 1e-6), 0.0).astype(np.float32)
+
+
+def depth_tensor(depth: np.ndarray, input_size: int) -> Tensor:
+    """depth_grid as the [1, 1, g, g] tensor a depth-aware model takes beside to_tensor's image."""
+    return torch.from_numpy(depth_grid(depth, input_size))[None, None]

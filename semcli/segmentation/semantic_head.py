@@ -1,5 +1,6 @@
 """The dense semantic head: P3-P5 -> softmax logits over background + classes at stride 4, the labels of the
-"stuff" (ground, stairs, background) whose regions instance masks cover only in part (Panoptic FPN's idea)."""
+"stuff" (ground, stairs, background) whose regions instance masks cover only in part (Panoptic FPN's idea); with
+``depth_inputs`` it also reads the aligned depth, where treads and risers differ even when they look alike."""
 
 from __future__ import annotations
 
@@ -15,27 +16,68 @@ from semcli.segmentation.fpn import conv_norm
 
 LEVELS = 3
 """Pyramid levels the head reads (P3, P4, P5): P4 and P5 give the context a 40x40 P3 lacks on a staircase."""
+DEPTH_FEATURES = 4
+"""Per cell of the stride-4 depth grid: known (0/1), inverse depth (1/m), and the x and y slopes of ln z."""
+DEPTH_CHANNELS = 32
+"""Channels of the depth branch's output at P3, joined to the pyramid features."""
+SLOPE_SCALE = 10.0
+"""ln z slopes per grid cell are a few hundredths on a floor; scaled to about unit range, clamped at ±3 (edges)."""
+
+
+def depth_features(depth: Tensor) -> Tensor:
+    """[B, 1, h, w] metres (0 unknown) -> [B, DEPTH_FEATURES, h, w]: known, 1/z, and the central differences of ln z
+    along x and y (0 where the cell or a neighbour is unknown). Slopes of ln z do not change with the scene's scale:
+    a tread seen from above has a steady slope along y, a riser facing the camera almost none."""
+    known = (depth > 0).to(depth.dtype)
+    log_z = torch.log(depth.clamp(min=1e-3)) * known
+
+    def slope(dim: int) -> Tensor:
+        pad = (1, 1, 0, 0) if dim == 3 else (0, 0, 1, 1)
+        z, k = functional.pad(log_z, pad), functional.pad(known, pad)
+        n = depth.shape[dim]
+        ahead, behind = z.narrow(dim, 2, n), z.narrow(dim, 0, n)
+        both = k.narrow(dim, 2, n) * k.narrow(dim, 0, n) * known
+        return (SLOPE_SCALE * (ahead - behind) / 2 * both).clamp(-3.0, 3.0)
+
+    return torch.cat([known, known / depth.clamp(min=1e-3), slope(3), slope(2)], dim=1)
 
 
 class DenseSemanticHead(nn.Module):
-    """P4 and P5 upsampled to P3 and concatenated, ``convs`` 3x3 conv + norm + ReLU, a 1x1 conv to C+1 logits
+    """P4 and P5 upsampled to P3 and concatenated (with ``depth_inputs`` also the depth branch: depth_features at
+    stride 4, a 3x3 conv, a strided 3x3 conv to P3), ``convs`` 3x3 conv + norm + ReLU, a 1x1 conv to C+1 logits
     (0 background), upsampled x2 (stride 4)."""
 
     def __init__(self, fpn_channels: int, cfg: SemanticHeadConfig, num_classes: int, norm: str) -> None:
         super().__init__()
         layers: list[nn.Module] = []
         cin = LEVELS * fpn_channels
+        self.depth: nn.Module | None = None
+        if cfg.depth_inputs:
+            self.depth = nn.Sequential(
+                nn.Conv2d(DEPTH_FEATURES, DEPTH_CHANNELS // 2, 3, padding=1),
+                nn.ReLU(inplace=True),
+                nn.Conv2d(DEPTH_CHANNELS // 2, DEPTH_CHANNELS, 3, stride=2, padding=1),
+                nn.ReLU(inplace=True),
+            )
+            cin += DEPTH_CHANNELS
         for _ in range(cfg.convs):
             layers += [conv_norm(cin, cfg.channels, 3, norm=norm), nn.ReLU(inplace=True)]
             cin = cfg.channels
         self.body = nn.Sequential(*layers)
         self.classify = nn.Conv2d(cin, num_classes + 1, 1)
 
-    def forward(self, pyramid: list[Tensor]) -> Tensor:
+    def forward(self, pyramid: list[Tensor], depth: Tensor | None = None) -> Tensor:
+        """Logits [B, C+1, 2h, 2w] of P3's h x w; ``depth`` [B, 1, 2h, 2w] metres (preprocess.depth_grid), read
+        only with ``depth_inputs`` (None there: unknown everywhere)."""
         size = pyramid[0].shape[-2:]
         levels = [pyramid[0]] + [
             functional.interpolate(p, size=size, mode="bilinear", align_corners=False) for p in pyramid[1:LEVELS]
         ]
+        if self.depth is not None:
+            b, (h, w) = pyramid[0].shape[0], size
+            if depth is None:
+                depth = pyramid[0].new_zeros((b, 1, 2 * h, 2 * w))
+            levels.append(self.depth(depth_features(depth.to(pyramid[0]))))
         logits = self.classify(self.body(torch.cat(levels, dim=1)))
         return functional.interpolate(logits, scale_factor=2, mode="bilinear", align_corners=False)
 

@@ -75,6 +75,9 @@ class TrainConfig(BaseModel):
     semantic_convs: int | None = Field(None, ge=0)
     """The model's semantic head: 0 YOLACT's auxiliary conv, n > 0 a dense head of n convs; a count other than the
     checkpoint's replaces its head with a fresh one."""
+    depth_inputs: bool | None = None
+    """The dense head also reads each image's depth (semantic_head.depth_features; training without augmentation);
+    other than the checkpoint's, a fresh head. None: the checkpoint's or model config's."""
     trainable: Literal["all", "semantic"] = "all"
     """semantic: train only the semantic head on a trained model (--from), the rest frozen; best.pt by validation
     pixel accuracy of the class image (mean IoU with class_balance)."""
@@ -249,20 +252,27 @@ def resolve_classes(config: TrainConfig) -> list[str]:
     return category_names(load_coco(split_files(config.data, config.train_split).annotations))
 
 
-def with_semantic_convs(cfg: ModelConfig, convs: int | None) -> ModelConfig:
-    """The model config with its semantic head's conv count replaced (None: unchanged)."""
-    if convs is None or convs == cfg.semantic_head.convs:
+def with_semantic_head(cfg: ModelConfig, convs: int | None, depth_inputs: bool | None = None) -> ModelConfig:
+    """The model config with its semantic head's conv count and depth inputs replaced (None: unchanged)."""
+    update = {k: v for k, v in (("convs", convs), ("depth_inputs", depth_inputs)) if v is not None}
+    if all(getattr(cfg.semantic_head, k) == v for k, v in update.items()):
         return cfg
-    return cfg.model_copy(update={"semantic_head": cfg.semantic_head.model_copy(update={"convs": convs})})
+    return cfg.model_copy(update={"semantic_head": cfg.semantic_head.model_copy(update=update)})
 
 
 def model_from_checkpoint(
-    path: Path, classes: list[str], semantic_convs: int | None = None, *, frozen: bool = False
+    path: Path,
+    classes: list[str],
+    semantic_convs: int | None = None,
+    *,
+    frozen: bool = False,
+    depth_inputs: bool | None = None,
 ) -> tuple[Yolact, ModelConfig]:
     """A model with a checkpoint's weights, its class-specific rows remapped onto classes (finetuning); with a
-    ``semantic_convs`` other than the checkpoint's, a fresh semantic head of that size and every other weight from
-    the checkpoint (InputError when the checkpoint lacks any of them). ``frozen`` (all but the semantic head stays
-    as loaded): remapped rows would stay random, so the classes must be the checkpoint's (else InputError)."""
+    ``semantic_convs`` or ``depth_inputs`` other than the checkpoint's, a fresh semantic head of that shape and
+    every other weight from the checkpoint (InputError when the checkpoint lacks any of them). ``frozen`` (all but
+    the semantic head stays as loaded): remapped rows would stay random, so the classes must be the checkpoint's
+    (else InputError)."""
     state = load_checkpoint(path)
     if frozen and list(state["classes"]) != classes:
         raise InputError(
@@ -270,7 +280,7 @@ def model_from_checkpoint(
             f"({', '.join(classes)})"
         )
     saved = model_config_from_dict(state["model_config"], str(path))
-    cfg = with_semantic_convs(saved, semantic_convs)
+    cfg = with_semantic_head(saved, semantic_convs, depth_inputs)
     model = build_model(cfg, len(state["classes"]))
     if cfg is saved:
         model.load_state_dict(state["model"])
@@ -314,10 +324,16 @@ class Trainer:
             model = build_model(self.model_cfg, len(self.classes))
         elif config.init_from is not None:
             model, self.model_cfg = model_from_checkpoint(
-                config.init_from, self.classes, config.semantic_convs, frozen=config.trainable == "semantic"
+                config.init_from,
+                self.classes,
+                config.semantic_convs,
+                frozen=config.trainable == "semantic",
+                depth_inputs=config.depth_inputs,
             )
         else:
-            self.model_cfg = with_semantic_convs(load_model_config(config.model_name), config.semantic_convs)
+            self.model_cfg = with_semantic_head(
+                load_model_config(config.model_name), config.semantic_convs, config.depth_inputs
+            )
             model = build_model(self.model_cfg, len(self.classes))
         if config.trainable == "semantic":
             if state is None and config.init_from is None:
@@ -330,9 +346,20 @@ class Trainer:
             self.model_cfg = self.model_cfg.model_copy(update={"input_size": config.input_size})
             model.cfg = self.model_cfg
         self.model = model.to(self.device)
-        size = self.model_cfg.input_size
+        size, depth = self.model_cfg.input_size, self.model_cfg.semantic_head.depth_inputs
+        if depth and not self.model_cfg.semantic_head.convs:
+            raise InputError("--depth-inputs feed a dense semantic head (--semantic-convs N, N > 0)")
         sets = [
-            CocoSegmentation(root, config.train_split, self.classes, size, train=config.augment, seed=config.seed)
+            CocoSegmentation(
+                root,
+                config.train_split,
+                self.classes,
+                size,
+                train=config.augment,
+                seed=config.seed,
+                depth=depth,
+                depth_noise=depth,
+            )
             for root in (config.data, *config.extra_data)
         ]
         for s in sets:
@@ -377,7 +404,8 @@ class Trainer:
         split = self.config.val_split
         if split is None or split not in available_splits(self.config.data):
             return None
-        val_set = CocoSegmentation(self.config.data, split, self.classes, size, train=False)
+        depth = self.model_cfg.semantic_head.depth_inputs
+        val_set = CocoSegmentation(self.config.data, split, self.classes, size, train=False, depth=depth)
         val_set.ground_truth()  # a split that cannot be scored fails now, not after the first epoch
         return val_set
 
@@ -516,8 +544,9 @@ class Trainer:
     ) -> dict[str, float]:
         images = images.to(self.device, non_blocking=True)
         targets = [{k: v.to(self.device) for k, v in t.items()} for t in targets]
+        depth = torch.stack([t["depth"] for t in targets]) if targets and "depth" in targets[0] else None
         with torch.autocast(device_type=self.device.type, dtype=torch.float16, enabled=self.amp):
-            losses = self.criterion(net(images), targets)
+            losses = self.criterion(net(images, depth), targets)
         total = losses["total"]
         if not torch.isfinite(total):
             raise SemcliError(f"training diverged: loss is {total.item()} at epoch {self.epoch + 1}")

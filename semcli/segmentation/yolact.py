@@ -94,7 +94,8 @@ def _remap_conv(old: nn.Conv2d, groups: int, sources: list[int | None]) -> nn.Co
 class Yolact(nn.Module):
     """The full network; ``forward`` returns loc [B, A, 4], conf [B, A, C+1], coef [B, A, k], proto [B, h, w, k],
     priors [A, 4] and ``segm``: the auxiliary head's per-class logits at P3 in training only, or the dense head's
-    C+1 logits at stride 4 always."""
+    C+1 logits at stride 4 always; ``depth`` [B, 1, S/4, S/4] (preprocess.depth_tensor) reaches a depth-aware dense
+    head and nothing else."""
 
     def __init__(self, cfg: ModelConfig, num_classes: int) -> None:
         super().__init__()
@@ -123,7 +124,7 @@ class Yolact(nn.Module):
             self._priors[key] = make_priors(feature_sizes, scales, self.cfg.aspect_ratios).to(device)
         return self._priors[key]
 
-    def forward(self, images: Tensor) -> dict[str, Tensor]:
+    def forward(self, images: Tensor, depth: Tensor | None = None) -> dict[str, Tensor]:
         pyramid = self.fpn(self.backbone(images))
         outs = [self.head(p) for p in pyramid]
         preds = {
@@ -134,7 +135,7 @@ class Yolact(nn.Module):
             "priors": self.priors([tuple(p.shape[-2:]) for p in pyramid], images.device),
         }
         if self.dense_semantic:
-            preds["segm"] = self.semantic(pyramid)
+            preds["segm"] = self.semantic(pyramid, depth)
         elif self.training:
             preds["segm"] = self.semantic(pyramid[0])
         return preds

@@ -18,7 +18,9 @@ from pycocotools import mask as mask_utils
 from semcli.atomic import output_folder, write_atomically
 from semcli.classes import SEGMENTATION_CLASSES, SemanticClass
 from semcli.geometry import CameraIntrinsics, RigidTransform, rotation_zyx
+from semcli.segmentation.data import DEPTH_FOLDER
 from semcli.synth.camera import COLOR_OFFSET, d455_intrinsics, link_to, make_trajectory
+from semcli.synth.noise import depth_millimetres
 from semcli.synth.render import CameraResponse, Hits, Raycaster, shade
 from semcli.synth.scene import Scene, make_scene, make_varied_scene, surface_height
 from semcli.synth.sensor import color_view
@@ -209,14 +211,15 @@ def _scene_views(
 
 def write_dataset(root: Path, spec: DatasetSpec) -> dict[str, int]:
     """Render the data set under ``root`` ({split}/*.jpg, annotations/instances_{split}.json, the exact class and
-    instance images in labels/{split}/); returns the number of images per split. Scene ids are global and
-    consecutive, so splits never share a scene."""
+    instance images in labels/{split}/, the exact depth in depth/{split}/); returns the number of images per split.
+    Scene ids are global and consecutive, so splits never share a scene."""
     k = d455_intrinsics(spec.width, spec.height)
     output_folder(root / "annotations")
     scene_id, counts = 0, {}
     for name, n_images in zip(SPLITS, spec.split, strict=True):
         output_folder(root / name)
         output_folder(root / "labels" / name)
+        output_folder(root / DEPTH_FOLDER / name)
         images: list[dict] = []
         annotations: list[dict] = []
         while len(images) < n_images:
@@ -228,6 +231,7 @@ def write_dataset(root: Path, spec: DatasetSpec) -> dict[str, int]:
                 write_atomically(root / name / f"{stem}.jpg", jpeg)
                 write_atomically(root / "labels" / name / f"{stem}_class.png", encode_png(hits.class_image))
                 write_atomically(root / "labels" / name / f"{stem}_instance.png", encode_png(hits.instance_image))
+                write_atomically(root / DEPTH_FOLDER / name / f"{stem}.png", encode_png(depth_millimetres(hits.depth)))
                 images.append(
                     {
                         "id": image_id,
