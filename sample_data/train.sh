@@ -15,7 +15,9 @@ export NUMBA_THREADING_LAYER=omp
 SEMCLI=${SEMCLI:-.venv/bin/semcli}
 PY=${PY:-.venv/bin/python}
 RUN=runs/shipped
-if [ ! -f runs/wide3500/annotations/instances_test.json ]; then
+# the data sets hold each image's depth (depth/) since the thirteenth session; a folder made before lacks it and is
+# rendered again (same seed, the same images and labels byte for byte, and the depth beside them)
+if [ ! -d runs/wide3500/depth/test ]; then
   "$SEMCLI" synth --dataset runs/wide3500 --seed 2 --split 3200,150,150
 fi
 done_epochs() {  # the last finished epoch in the run folder $RUN (0 when there is none)
@@ -38,19 +40,21 @@ done
 # The dense semantic head, trained alone on the frozen best epoch above (10 epochs, one cosine, no augmentation: in
 # the seventh session it beat the same run with augmentation on validation, 76.7 against 75.8%). Ninth session: its
 # train split is wide3500's joined by the 1,600 training images of two basic-domain sets (the generator of `semcli
-# synth` sessions, scenes drawn apart from any session's); validation stays wide3500's. Its best validation epoch
-# (pixel accuracy of the class image) is the shipped model: cp runs/semantic_mixed2/export.pt sample_data/segmenter.pt
-if [ ! -f runs/basic1000/annotations/instances_test.json ]; then
+# synth` sessions, scenes drawn apart from any session's); validation stays wide3500's (runs/semantic_mixed2).
+# Thirteenth session: the same run with the head also reading each image's depth (--depth-inputs). Its best
+# validation epoch (pixel accuracy of the class image) is the shipped model:
+#   cp runs/semantic_depth/export.pt sample_data/segmenter.pt
+if [ ! -d runs/basic1000/depth/test ]; then
   "$SEMCLI" synth --dataset runs/basic1000 --domain basic --seed 3 --split 800,100,100
 fi
-if [ ! -f runs/basic800b/annotations/instances_train.json ]; then
+if [ ! -d runs/basic800b/depth/train ]; then
   "$SEMCLI" synth --dataset runs/basic800b --domain basic --seed 4 --split 800,0,0
 fi
-SEM=runs/semantic_mixed2 SEM_EPOCHS=10
+SEM=runs/semantic_depth SEM_EPOCHS=10
 if [ "$(RUN=$SEM done_epochs)" -lt "$SEM_EPOCHS" ]; then
   if [ ! -f "$SEM/last.pt" ]; then
     "$SEMCLI" train --data runs/wide3500 --add-data runs/basic1000 --add-data runs/basic800b --out "$SEM" --no-augment \
-      --from "$RUN/best.pt" --semantic-convs 3 --trainable semantic --epochs "$SEM_EPOCHS" --batch-size 16 --optimizer adamw --lr 0.002 \
+      --from "$RUN/best.pt" --semantic-convs 3 --depth-inputs --trainable semantic --epochs "$SEM_EPOCHS" --batch-size 16 --optimizer adamw --lr 0.002 \
       --warmup-iters 100 --threads 2
   else
     "$SEMCLI" train --data runs/wide3500 --out "$SEM" --resume

@@ -1,6 +1,7 @@
 """Users' regression run for the shipped segmenter (issue 8): the quality bars of configs/targets.yaml `segmenter`,
 measured on a test set regenerated from a seed whose scenes were never in training (enough images that a bar is
-stable) and on the sample session's map, which `make demo` builds with this checkpoint."""
+stable), on the sample session's map, which `make demo` builds with this checkpoint, and on the maps of five
+sessions rendered with seeds and stair sizes never used in training."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 import yaml
 from source_fixtures import semcli_exit
@@ -53,3 +55,22 @@ def test_the_demo_map_made_with_the_shipped_segmenter_finds_the_floor_and_stairs
     assert report["accuracy"]["iou"]["ground"] >= bars["ground_iou"]
     assert report["accuracy"]["iou"]["stairs"] >= bars["stairs_iou"]
     assert report["segmenter_pixel_accuracy"] >= bars["segmenter_pixel_accuracy"]
+
+
+@pytest.mark.parametrize("session", TARGETS["unseen_sessions"]["sessions"], ids=lambda s: f"seed{s[0]}")
+def test_maps_of_unseen_sessions_find_the_staircase_and_beat_calling_everything_ground(
+    tmp_path: Path, session: list[float]
+) -> None:
+    """An unseen staircase is labelled stairs in good part, and the class layer says more than "all floor": cell
+    accuracy above the share of the map's observed cells whose true class is ground."""
+    seed, riser, tread = session
+    recording, out = tmp_path / "s.mcap", tmp_path / "map"
+    argv = ["--seed", str(int(seed)), "--riser", str(riser), "--tread", str(tread)]
+    assert semcli_exit("synth", "--out", str(recording), *argv) == 0
+    assert semcli_exit("build-map", str(recording), "--model", CHECKPOINT, "--out", str(out)) == 0
+    accuracy = json.loads((out / "report.json").read_text())["accuracy"]
+    layers = np.load(out / "map.npz")
+    truth = layers["ground_truth_classes"][(layers["count"] > 0) & (layers["ground_truth_classes"] != 255)]
+    all_ground = float(np.mean(truth == 1))
+    assert accuracy["iou"]["stairs"] >= TARGETS["unseen_sessions"]["stairs_iou"]
+    assert accuracy["semantic_accuracy"] > all_ground, (accuracy["semantic_accuracy"], all_ground)
