@@ -16,8 +16,12 @@ SEMCLI=${SEMCLI:-.venv/bin/semcli}
 PY=${PY:-.venv/bin/python}
 RUN=runs/shipped
 # the data sets hold each image's depth (depth/) since the thirteenth session; a folder made before lacks it and is
-# rendered again (same seed, the same images and labels byte for byte, and the depth beside them)
-if [ ! -d runs/wide3500/depth/test ]; then
+# rendered again (same seed, the same images and labels byte for byte, and the depth beside them), as is one whose
+# rendering stopped (a split's annotation file is written after its last depth image)
+rendered() {  # rendered DIR SPLIT: the split is complete, depth included
+  [ -d "$1/depth/$2" ] && [ "$1/annotations/instances_$2.json" -nt "$1/depth/$2" ]
+}
+if ! rendered runs/wide3500 test; then
   "$SEMCLI" synth --dataset runs/wide3500 --seed 2 --split 3200,150,150
 fi
 done_epochs() {  # the last finished epoch in the run folder $RUN (0 when there is none)
@@ -41,20 +45,21 @@ done
 # the seventh session it beat the same run with augmentation on validation, 76.7 against 75.8%). Ninth session: its
 # train split is wide3500's joined by the 1,600 training images of two basic-domain sets (the generator of `semcli
 # synth` sessions, scenes drawn apart from any session's); validation stays wide3500's (runs/semantic_mixed2).
-# Thirteenth session: the same run with the head also reading each image's depth (--depth-inputs). Its best
-# validation epoch (pixel accuracy of the class image) is the shipped model:
+# Thirteenth session: the same run with the head also reading each image's depth (--depth-inputs), and with no
+# instance masks painted over its labels (--paint-classes ""): the instance model's person masks covered plain
+# staircases. Its best validation epoch (pixel accuracy of the class image) is the shipped model:
 #   cp runs/semantic_depth/export.pt sample_data/segmenter.pt
-if [ ! -d runs/basic1000/depth/test ]; then
+if ! rendered runs/basic1000 test; then
   "$SEMCLI" synth --dataset runs/basic1000 --domain basic --seed 3 --split 800,100,100
 fi
-if [ ! -d runs/basic800b/depth/train ]; then
+if ! rendered runs/basic800b train; then
   "$SEMCLI" synth --dataset runs/basic800b --domain basic --seed 4 --split 800,0,0
 fi
 SEM=runs/semantic_depth SEM_EPOCHS=10
 if [ "$(RUN=$SEM done_epochs)" -lt "$SEM_EPOCHS" ]; then
   if [ ! -f "$SEM/last.pt" ]; then
     "$SEMCLI" train --data runs/wide3500 --add-data runs/basic1000 --add-data runs/basic800b --out "$SEM" --no-augment \
-      --from "$RUN/best.pt" --semantic-convs 3 --depth-inputs --trainable semantic --epochs "$SEM_EPOCHS" --batch-size 16 --optimizer adamw --lr 0.002 \
+      --from "$RUN/best.pt" --semantic-convs 3 --depth-inputs --paint-classes "" --trainable semantic --epochs "$SEM_EPOCHS" --batch-size 16 --optimizer adamw --lr 0.002 \
       --warmup-iters 100 --threads 2
   else
     "$SEMCLI" train --data runs/wide3500 --out "$SEM" --resume

@@ -28,7 +28,7 @@ from semcli.segmentation.predictor import Predictor, class_image, painted_labels
 from semcli.segmentation.preprocess import to_tensor
 from semcli.segmentation.semantic import ground_truth_class_image
 from semcli.segmentation.semantic_head import class_targets, dense_class_image
-from semcli.segmentation.trainer import TrainConfig, Trainer, with_semantic_head
+from semcli.segmentation.trainer import TrainConfig, Trainer, with_painted_classes, with_semantic_head
 from semcli.segmentation.yolact import build_model
 
 CLASSES = list(SEGMENTATION_CLASSES)
@@ -101,6 +101,22 @@ def test_class_image_takes_stuff_from_the_dense_head_and_things_from_the_masks()
     assert np.array_equal(out, expected)
     plain = class_image({}, dets, (4, 6), load_model_config("yolact_res2net_lite"), CLASSES)
     assert plain[0, 0] == 0 and plain[2, 4] == 1  # no dense head: the masks alone
+    head_only = with_painted_classes(cfg, [], CLASSES)
+    expected = np.array([[1] * 6, [1] * 6, [2] * 6, [2] * 6], dtype=np.uint8)
+    assert np.array_equal(class_image({"segm": logits}, dets, (4, 6), head_only, CLASSES), expected)
+
+
+def test_paint_classes_go_into_the_runs_model_config_and_must_be_its_classes(tiny_yaml: Path, tmp_path: Path) -> None:
+    """--paint-classes sets what the saved checkpoint's class image paints; a name outside the classes is refused."""
+    write_split(tmp_path / "data", "train", 2, seed=1)
+    base = {"data": tmp_path / "data", "out": tmp_path / "run", "check_data": False, "val_split": None}
+    base |= {"model_name": str(tiny_yaml), "semantic_convs": 1, "epochs": 1, "max_iters": 1, "batch_size": 2}
+    Trainer(TrainConfig.model_validate({**base, "paint_classes": ["door"]})).fit()
+    assert load_checkpoint(tmp_path / "run" / "last.pt")["model_config"]["semantic_head"]["instance_classes"] == [
+        "door"
+    ]
+    with pytest.raises(InputError, match="--paint-classes: 'car' is not one of the run's classes"):
+        Trainer(TrainConfig.model_validate({**base, "paint_classes": ["car"], "out": tmp_path / "other"}))
 
 
 def _checkpoint(tiny_yaml: Path, path: Path, classes: list[str] = CLASSES) -> None:

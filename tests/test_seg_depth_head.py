@@ -11,15 +11,16 @@ import pytest
 import torch
 from PIL import Image
 from seg_shapes import write_tiny_model_config
+from source_fixtures import semcli_exit
 
 from semcli.classes import SEGMENTATION_CLASSES
 from semcli.errors import InputError
 from semcli.segmentation.augment import DEPTH_DROP, DEPTH_HOLES, corrupt_depth
 from semcli.segmentation.checkpoint import save_checkpoint
-from semcli.segmentation.config import load_model_config
+from semcli.segmentation.config import load_model_config, model_config_from_dict
 from semcli.segmentation.data import CocoSegmentation
 from semcli.segmentation.predictor import Predictor
-from semcli.segmentation.preprocess import depth_grid
+from semcli.segmentation.preprocess import depth_grid, depth_grid_size, depth_tensor
 from semcli.segmentation.semantic_head import SLOPE_SCALE, depth_features
 from semcli.segmentation.trainer import TrainConfig, Trainer, with_semantic_head
 from semcli.segmentation.yolact import build_model
@@ -106,13 +107,16 @@ def test_the_data_set_gives_the_depth_grid_or_zeros_and_names_a_bad_depth_file(t
     raw = np.array(Image.open(tmp_path / "depth" / "train" / "000.png")).astype(np.float32) / 1000
     np.testing.assert_allclose(target["depth"][0].numpy(), depth_grid(raw, 64), rtol=1e-6)
     assert "depth" not in CocoSegmentation(tmp_path, "train", CLASSES, 64)[0][1]
-    with pytest.raises(InputError, match="--no-augment"):
+    with pytest.raises(ValueError, match="augmentation does not move the depth"):
         CocoSegmentation(tmp_path, "train", CLASSES, 64, train=True, depth=True)
     Image.fromarray(np.zeros((10, 10), np.uint16)).save(tmp_path / "depth" / "train" / "001.png")
-    with pytest.raises(InputError, match=r"depth/train/001\.png: expected 96x96 16-bit depth"):
+    with pytest.raises(InputError, match=r"depth/train/001\.png: 10x10 pixels, its image is 96x96"):
+        data[1]
+    Image.fromarray(np.zeros((96, 96), np.uint8)).save(tmp_path / "depth" / "train" / "001.png")
+    with pytest.raises(InputError, match=r"001\.png: depth must be a 16-bit single-channel PNG"):
         data[1]
     (tmp_path / "depth" / "train" / "001.png").unlink()
-    with pytest.raises(InputError, match=r"001\.png: cannot read depth image"):
+    with pytest.raises(InputError, match=r"depth/train/001\.png: missing"):
         data[1]
     for p in (tmp_path / "depth" / "train").iterdir():
         p.unlink()
@@ -163,3 +167,83 @@ def test_a_plain_head_ignores_depth_and_a_depth_aware_one_reads_it() -> None:
         aware = build_model(with_semantic_head(base, 1, True), 4).eval()
         assert not torch.allclose(aware(image, near)["segm"], aware(image, far)["segm"])
         assert torch.equal(aware(image)["segm"], aware(image, torch.zeros_like(near))["segm"])
+
+
+@pytest.mark.parametrize("size", [320, 321, 330, 550])
+def test_the_depth_grid_is_the_heads_output_grid_at_any_input_size(size: int) -> None:
+    """P3 is ceil(S/8) cells, the head's output twice that: the depth grid of any input size fits the branch."""
+    cfg = with_semantic_head(load_model_config("yolact_res2net_lite"), 1, True).model_copy(update={"input_size": size})
+    model = build_model(cfg, 4).eval()
+    depth = depth_tensor(np.full((48, 85), 2.0, np.float32), size)
+    with torch.no_grad():
+        segm = model(torch.zeros(1, 3, size, size), depth)["segm"]
+    assert depth.shape[-1] == depth_grid_size(size) == segm.shape[-1] == segm.shape[-2]
+
+
+def test_depth_inputs_need_a_dense_head_and_no_augmentation_and_depth_in_every_set(tmp_path: Path) -> None:
+    base = load_model_config("yolact_res2net_lite").model_dump()
+    with pytest.raises(InputError, match=r"semantic_head': .*depth_inputs feed a dense semantic head"):
+        model_config_from_dict({**base, "semantic_head": {"convs": 0, "depth_inputs": True}}, "x.yaml")
+    with pytest.raises(InputError, match=r"--semantic-convs / --depth-inputs: .*dense semantic head"):
+        with_semantic_head(load_model_config("yolact_res2net_lite"), 0, True)
+    _write_depth_split(tmp_path / "data", 2, seed=1)
+    tiny = write_tiny_model_config(tmp_path / "tiny.yaml")
+    config = {"data": tmp_path / "data", "out": tmp_path / "run", "model_name": str(tiny)}
+    config |= {"semantic_convs": 1, "depth_inputs": True, "val_split": None, "check_data": False}
+    with pytest.raises(InputError, match="add --no-augment, or --no-depth-inputs"):
+        Trainer(TrainConfig.model_validate(config))
+    for p in (tmp_path / "data" / "depth" / "train").iterdir():
+        p.unlink()
+    (tmp_path / "data" / "depth" / "train").rmdir()
+    with pytest.raises(InputError, match=r"data/train: no depth beside the images"):
+        Trainer(TrainConfig.model_validate({**config, "augment": False}))
+
+
+def test_the_cli_flag_builds_a_depth_aware_head_finetune_can_drop_it_and_eval_warns_without_depth(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`semcli train --depth-inputs --no-augment --dry-run` counts the depth branch; `semcli finetune` from a
+    depth-aware checkpoint with augmentation says what to do in one line, and runs with --no-depth-inputs;
+    `semcli eval` of it on a set without depth warns and records depth_input false."""
+    _write_depth_split(tmp_path / "data", 2, seed=1)
+    tiny = str(write_tiny_model_config(tmp_path / "tiny.yaml"))
+    common = ["--data", str(tmp_path / "data"), "--semantic-convs", "1", "--dry-run"]
+    assert semcli_exit("train", *common, "--model-config", tiny, "--out", str(tmp_path / "plain")) == 0
+    plain = capsys.readouterr().out
+    argv = ["train", *common, "--model-config", tiny, "--depth-inputs", "--no-augment", "--out", str(tmp_path / "d")]
+    assert semcli_exit(*argv) == 0
+    aware = capsys.readouterr().out
+    count = lambda text: float(text.split("model tiny_test: ")[1].split(" M parameters")[0])  # noqa: E731
+    assert count(aware) > count(plain)
+    torch.manual_seed(0)
+    cfg = with_semantic_head(load_model_config(tiny), 1, True)
+    ckpt = tmp_path / "aware.pt"
+    save_checkpoint(
+        ckpt, {"model": build_model(cfg, 4).state_dict(), "model_config": cfg.model_dump(), "classes": CLASSES}
+    )
+    finetune = [
+        "finetune",
+        "--from",
+        str(ckpt),
+        "--data",
+        str(tmp_path / "data"),
+        "--dry-run",
+        "--out",
+        str(tmp_path / "f"),
+    ]
+    assert semcli_exit(*finetune) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "add --no-augment, or --no-depth-inputs" in err[0], err
+    assert semcli_exit(*finetune, "--no-depth-inputs") == 0
+    for p in (tmp_path / "data" / "depth" / "train").iterdir():
+        p.unlink()
+    (tmp_path / "data" / "depth" / "train").rmdir()
+    out = tmp_path / "eval"
+    assert (
+        semcli_exit(
+            "eval", "--model", str(ckpt), "--data", str(tmp_path / "data"), "--split", "train", "--out", str(out)
+        )
+        == 0
+    )
+    assert "no depth beside the train images" in capsys.readouterr().err
+    assert json.loads((out / "metrics.json").read_text())["depth_input"] is False

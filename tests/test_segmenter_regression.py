@@ -70,7 +70,8 @@ def test_maps_of_unseen_sessions_find_the_staircase_and_beat_calling_everything_
     assert semcli_exit("build-map", str(recording), "--model", CHECKPOINT, "--out", str(out)) == 0
     accuracy = json.loads((out / "report.json").read_text())["accuracy"]
     layers = np.load(out / "map.npz")
-    truth = layers["ground_truth_classes"][(layers["count"] > 0) & (layers["ground_truth_classes"] != 255)]
-    all_ground = float(np.mean(truth == 1))
+    scored = (layers["classes"] != 255) & (layers["ground_truth_classes"] != 255)  # the cells accuracy scores
+    assert int(scored.sum()) == accuracy["semantic_cells"]
+    all_ground = float(np.mean(layers["ground_truth_classes"][scored] == 1))
     assert accuracy["iou"]["stairs"] >= TARGETS["unseen_sessions"]["stairs_iou"]
     assert accuracy["semantic_accuracy"] > all_ground, (accuracy["semantic_accuracy"], all_ground)

@@ -102,7 +102,7 @@ def test_same_seed_same_files(dataset: Path, tmp_path: Path) -> None:
         assert (tmp_path / folder / name).read_bytes() == (dataset / folder / name).read_bytes()
 
 
-def test_depth_beside_each_image_is_its_ray_cast_z_in_millimetres(dataset: Path) -> None:
+def test_depth_beside_each_image_is_16_bit_millimetres_behind_every_labelled_pixel(dataset: Path) -> None:
     """depth/{split}/{stem}.png: uint16 mm at the image's size, a surface (1 cm to 30 m away) behind every labelled
     pixel."""
     for split in ("train", "val", "test"):

@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from semcli.errors import InputError
+from semcli.notices import warn
 
 MODEL = typer.Option(..., "--model", help="Checkpoint (best.pt / last.pt / segmenter.pt).")
 DATA = typer.Option(..., "--data", help="COCO-format data set folder.")
@@ -44,6 +45,7 @@ def command(
         wide_console,
         write_report,
     )
+    from semcli.segmentation.layout import depth_folder
     from semcli.segmentation.predictor import Predictor
 
     if device.startswith("cuda") and not torch.cuda.is_available():
@@ -58,6 +60,12 @@ def command(
     metrics, inference = evaluate(
         predictor.model, dataset, score_threshold=score_threshold, warmup=warmup, device=device
     )
+    if depth and not dataset.has_depth:
+        warn(
+            "eval-no-depth",
+            f"{data}: no depth beside the {split} images ({depth_folder(dataset.files.images)}); the model's "
+            "depth-aware head was scored without it (its RGB-only labels)",
+        )
     semantic = semantic_summary(inference, dataset.classes)
     out = out or model.parent / f"eval_{split}"
     write_report(
@@ -71,6 +79,7 @@ def command(
             "annotations": str(dataset.files.annotations),
             "category_ids": {predictor.classes[k]: v for k, v in sorted(dataset.category_ids().items())},
             "images": len(dataset),
+            "depth_input": depth and dataset.has_depth,
             "device": device,
         },
         semantic,

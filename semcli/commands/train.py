@@ -37,8 +37,15 @@ SEMANTIC_CONVS = typer.Option(
 DEPTH_INPUTS = typer.Option(
     None,
     "--depth-inputs/--no-depth-inputs",
-    help="The dense semantic head also reads each image's depth (the data set's depth/ folder; needs --no-augment).",
+    help="The dense semantic head also reads each image's depth (the data set's depth/ folder; needs --no-augment); "
+    "other than the checkpoint's, a fresh semantic head.",
     show_default=False,
+)
+PAINT_CLASSES = typer.Option(
+    None,
+    "--paint-classes",
+    help="Comma-separated classes whose instance masks the class image paints over the dense head's labels "
+    "('' none; default: the checkpoint's or model config's, person,door).",
 )
 TRAINABLE = typer.Option(
     "all", "--trainable", help="all, or semantic: only the semantic head, on the frozen model from --from."
@@ -145,6 +152,7 @@ def train_command(
     input_size: int = SIZE,
     semantic_convs: int = SEMANTIC_CONVS,
     depth_inputs: bool = DEPTH_INPUTS,
+    paint_classes: str = PAINT_CLASSES,
     trainable: str = TRAINABLE,
     class_balance: float = CLASS_BALANCE,
     patience: int = PATIENCE,
@@ -165,6 +173,7 @@ def train_command(
     for key in ("resume", "dry_run", "export", "model_config", "stop_after"):
         values.pop(key)
     values.update(model_name=model_config, classes=_split(classes) or None, lr_steps=[int(s) for s in _split(lr_steps)])
+    values["paint_classes"] = None if paint_classes is None else _split(paint_classes)
     values["extra_data"] = values.pop("add_data") or None
     _run(values, resume=resume, dry_run=dry_run, export=export, stop_after=stop_after)
 
@@ -183,6 +192,7 @@ def finetune_command(
     lr_steps: str = LR_STEPS,
     warmup_iters: int = WARMUP,
     input_size: int = SIZE,
+    depth_inputs: bool = DEPTH_INPUTS,
     patience: int = PATIENCE,
     seed: int = SEED,
     device: str = DEVICE,

@@ -43,8 +43,10 @@ def _class_lut(names: list[str] | tuple[str, ...]) -> np.ndarray:
 
 class ModelSegmenter:
     """The trained YOLACT model (semcli.segmentation.predictor): its class image, the instance masks flattened by
-    score or, with a dense semantic head, its labels with the person and door masks over them; the labels follow the
-    depth edges of frames whose depth is aligned to color (``depth_guide`` > 0, segmentation/depth_guided.py)."""
+    score or, with a dense semantic head, its labels with the masks of the checkpoint's ``instance_classes`` (none
+    in the shipped one) painted over them. A frame's depth, when
+    aligned to color, is the input of a depth-aware head and guides the labels onto depth edges (``depth_guide`` > 0,
+    segmentation/depth_guided.py); frames without get the head's RGB-only labels, plainly upsampled."""
 
     def __init__(self, checkpoint: Path, score_threshold: float, depth_guide: float = 0.0) -> None:
         if not Path(checkpoint).is_file():

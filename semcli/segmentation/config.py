@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, PositiveInt, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, PositiveInt, ValidationError, model_validator
 
 from semcli.errors import InputError
 
@@ -51,6 +51,12 @@ class SemanticHeadConfig(_Strict):
     depth_inputs: bool = False
     """The dense head also reads the depth aligned to the image (semantic_head.depth_features), unknown (zeros)
     where a frame or data set has none."""
+
+    @model_validator(mode="after")
+    def _depth_needs_a_dense_head(self) -> SemanticHeadConfig:
+        if self.depth_inputs and not self.convs:
+            raise ValueError("depth_inputs feed a dense semantic head (convs > 0)")
+        return self
 
 
 class ModelConfig(_Strict):

@@ -24,12 +24,11 @@ from pycocotools import mask as mask_utils
 from pycocotools.coco import COCO
 from torch.utils.data import ConcatDataset, Dataset
 
-from semcli.errors import InputError, first_line
+from semcli.errors import InputError
 from semcli.segmentation.augment import Sample, augment, corrupt_depth, resize
-from semcli.segmentation.preprocess import DEPTH_GRID_STRIDE, MEAN, depth_grid, to_tensor
-
-DEPTH_FOLDER = "depth"
-"""DIR/depth/{split}/{image stem}.png: an image's depth, uint16 millimetres, 0 unknown (semcli synth --dataset)."""
+from semcli.segmentation.layout import depth_file, depth_folder
+from semcli.segmentation.preprocess import MEAN, depth_grid, depth_grid_size, to_tensor
+from semcli.session.folders import load_depth_mm
 
 
 @dataclass(frozen=True)
@@ -132,11 +131,6 @@ def annotation_mask(segmentation: Any, height: int, width: int) -> np.ndarray:
     return np.ascontiguousarray(mask_utils.decode(rle), dtype=np.uint8)
 
 
-def depth_path(files: SplitFiles, file_name: str) -> Path:
-    """Where the depth of an image record lives: DIR/depth/{split}/{stem}.png beside DIR/{split}/."""
-    return files.images.parent / DEPTH_FOLDER / files.images.name / f"{Path(file_name).stem}.png"
-
-
 def image_path(files: SplitFiles, file_name: str) -> Path:
     """Resolve an image record's file_name against the split's image folder (or the data-set root)."""
     direct = files.images / file_name
@@ -150,7 +144,7 @@ class CocoSegmentation(Dataset):
     """One split of a COCO-format data set as (image tensor, target, meta) at the square network input size.
 
     target is dict(boxes (N,4) x1y1x2y2 normalised, labels (N,) int64 class index, masks (N,S,S) float), with
-    ``depth`` also depth (1, S/4, S/4) metres (preprocess.depth_grid; zeros where the set has no depth folder), an
+    ``depth`` also depth (1, g, g) metres (preprocess.depth_grid; zeros where the set has no depth folder), an
     input of a depth-aware head rather than a target; meta is dict(image_id, height, width). Training samples are
     augmented with a generator seeded by (seed, epoch, index), so a run is reproducible and a resumed run sees the
     same samples; ``depth_noise`` corrupts the depth grid likewise (augment.corrupt_depth), augmented or not.
@@ -169,13 +163,10 @@ class CocoSegmentation(Dataset):
         depth_noise: bool = False,
     ) -> None:
         if depth and train:
-            raise InputError(
-                "a depth-aware semantic head trains without augmentation (--no-augment): the crops and "
-                "flips do not move the depth yet"
-            )
+            raise ValueError("augmentation does not move the depth: a depth input needs train=False")
         self.files = split_files(data_dir, split)
         self.depth, self.depth_noise = depth, depth_noise
-        self.has_depth = (self.files.images.parent / DEPTH_FOLDER / self.files.images.name).is_dir()
+        self.has_depth = depth_folder(self.files.images).is_dir()
         self.coco = load_coco(self.files.annotations)
         self.classes = list(classes)
         self.labels = category_to_label(self.coco, self.classes)
@@ -229,20 +220,19 @@ class CocoSegmentation(Dataset):
         when it is missing, unreadable or not the image's size."""
         if not self.has_depth:
             return None
-        path = depth_path(self.files, self.coco.imgs[self.image_ids[index]]["file_name"])
-        try:
-            raw = np.asarray(Image.open(path))
-        except OSError as exc:
-            raise InputError(f"{path}: cannot read depth image ({first_line(exc)})") from exc
-        if raw.shape != shape or raw.dtype != np.uint16:
-            raise InputError(f"{path}: expected {shape[1]}x{shape[0]} 16-bit depth, got {raw.shape} {raw.dtype}")
+        path = depth_file(self.files.images, self.coco.imgs[self.image_ids[index]]["file_name"])
+        raw = load_depth_mm(path, depth_scale=1000.0)
+        if raw.shape != shape:
+            raise InputError(f"{path}: {raw.shape[1]}x{raw.shape[0]} pixels, its image is {shape[1]}x{shape[0]}")
         return raw.astype(np.float32) / 1000.0
 
     def _depth_input(self, index: int, shape: tuple[int, int]) -> torch.Tensor:
         """The (1, g, g) depth grid of an image, corrupted with ``depth_noise``; zeros without depth."""
-        g = self.input_size // DEPTH_GRID_STRIDE
+        g = depth_grid_size(self.input_size)
         depth = self.load_depth(index, shape)
-        grid = np.zeros((g, g), np.float32) if depth is None else depth_grid(depth, self.input_size)
+        if depth is None:
+            return torch.zeros((1, g, g))
+        grid = depth_grid(depth, self.input_size)
         if self.depth_noise:
             grid = corrupt_depth(grid, np.random.default_rng([self.seed, self.epoch, index, 1]))
         return torch.from_numpy(grid)[None]

@@ -3,6 +3,8 @@ input size, ImageNet normalisation."""
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 import torch
@@ -47,18 +49,21 @@ def to_tensor(rgb: np.ndarray, input_size: int) -> Tensor:
     return normalize(x)
 
 
-DEPTH_GRID_STRIDE = 4
-"""The depth input of a depth-aware semantic head is sampled at stride 4 of the square input (its output grid)."""
 MIN_VALID_SHARE = 0.5
 """A depth grid cell is known when at least this share of its pixels have depth (else 0: unknown)."""
 
 
+def depth_grid_size(input_size: int) -> int:
+    """Cells per side of a depth-aware head's depth input: its output grid, twice P3's ceil(S / 8) (stride 4)."""
+    return 2 * math.ceil(input_size / 8)
+
+
 def depth_grid(depth: np.ndarray, input_size: int) -> np.ndarray:
     """(H, W) metres (0 unknown) aligned to the image -> (g, g) float32 mean depth of the known pixels of each cell of
-    the square input's stride-4 grid (g = input_size // 4; the image is stretched to the square as to_tensor does),
+    the square input's output grid (g = depth_grid_size; the image is stretched to the square as to_tensor does),
     0 where fewer than MIN_VALID_SHARE of a cell's pixels are known: averaging unknown pixels in would pull a
     cell's depth towards the camera."""
-    g = input_size // DEPTH_GRID_STRIDE
+    g = depth_grid_size(input_size)
     d = np.nan_to_num(np.asarray(depth, np.float32), nan=0.0, posinf=0.0, neginf=0.0)
     known = (d > 0).astype(np.float32)
     total = cv2.resize(d * known, (g, g), interpolation=cv2.INTER_AREA)

@@ -77,7 +77,8 @@ class DenseSemanticHead(nn.Module):
             b, (h, w) = pyramid[0].shape[0], size
             if depth is None:
                 depth = pyramid[0].new_zeros((b, 1, 2 * h, 2 * w))
-            levels.append(self.depth(depth_features(depth.to(pyramid[0]))))
+            features = depth_features(depth.float()).to(pyramid[0])  # 1/z and ln z in float32, also under AMP
+            levels.append(self.depth(features))
         logits = self.classify(self.body(torch.cat(levels, dim=1)))
         return functional.interpolate(logits, scale_factor=2, mode="bilinear", align_corners=False)
 

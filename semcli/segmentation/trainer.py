@@ -22,7 +22,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import torch
 import torch.distributed as dist
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
@@ -34,7 +34,7 @@ from semcli.errors import InputError, SemcliError
 from semcli.machine import vector_units
 from semcli.segmentation.check import check_split, class_pixel_shares, report_table
 from semcli.segmentation.checkpoint import capture_rng, load_checkpoint, restore_rng, save_checkpoint
-from semcli.segmentation.config import ModelConfig, load_model_config, model_config_from_dict
+from semcli.segmentation.config import ModelConfig, SemanticHeadConfig, load_model_config, model_config_from_dict
 from semcli.segmentation.data import (
     CocoSegmentation,
     JoinedSplits,
@@ -45,6 +45,7 @@ from semcli.segmentation.data import (
     split_files,
 )
 from semcli.segmentation.evaluation import evaluate, semantic_summary
+from semcli.segmentation.layout import depth_folder
 from semcli.segmentation.loss import YolactLoss, balanced_class_weights
 from semcli.segmentation.split import check_joined_leakage, check_leakage, manifest_of
 from semcli.segmentation.yolact import Yolact, build_model
@@ -75,6 +76,9 @@ class TrainConfig(BaseModel):
     semantic_convs: int | None = Field(None, ge=0)
     """The model's semantic head: 0 YOLACT's auxiliary conv, n > 0 a dense head of n convs; a count other than the
     checkpoint's replaces its head with a fresh one."""
+    paint_classes: list[str] | None = None
+    """The classes whose instance masks the class image paints over the dense head's labels (the model config's
+    ``semantic_head.instance_classes``; [] none). None: the checkpoint's or model config's."""
     depth_inputs: bool | None = None
     """The dense head also reads each image's depth (semantic_head.depth_features; training without augmentation);
     other than the checkpoint's, a fresh head. None: the checkpoint's or model config's."""
@@ -253,11 +257,26 @@ def resolve_classes(config: TrainConfig) -> list[str]:
 
 
 def with_semantic_head(cfg: ModelConfig, convs: int | None, depth_inputs: bool | None = None) -> ModelConfig:
-    """The model config with its semantic head's conv count and depth inputs replaced (None: unchanged)."""
+    """The model config with its semantic head's conv count and depth inputs replaced (None: unchanged); InputError
+    naming the options when the result is not a valid head (depth inputs without a dense head)."""
     update = {k: v for k, v in (("convs", convs), ("depth_inputs", depth_inputs)) if v is not None}
     if all(getattr(cfg.semantic_head, k) == v for k, v in update.items()):
         return cfg
-    return cfg.model_copy(update={"semantic_head": cfg.semantic_head.model_copy(update=update)})
+    try:
+        head = SemanticHeadConfig.model_validate({**cfg.semantic_head.model_dump(), **update})
+    except ValidationError as exc:
+        raise InputError(f"--semantic-convs / --depth-inputs: {exc.errors()[0]['msg']}") from exc
+    return cfg.model_copy(update={"semantic_head": head})
+
+
+def with_painted_classes(cfg: ModelConfig, names: list[str], classes: list[str]) -> ModelConfig:
+    """The model config whose class image paints the instance masks of ``names`` over the dense head's labels
+    (``semantic_head.instance_classes``; no weight depends on it); InputError for a name not in ``classes``."""
+    unknown = [n for n in names if n not in classes]
+    if unknown:
+        raise InputError(f"--paint-classes: {unknown[0]!r} is not one of the run's classes ({', '.join(classes)})")
+    head = cfg.semantic_head.model_copy(update={"instance_classes": tuple(names)})
+    return cfg.model_copy(update={"semantic_head": head})
 
 
 def model_from_checkpoint(
@@ -342,13 +361,19 @@ class Trainer:
                 raise InputError("--trainable semantic needs a dense semantic head (--semantic-convs N, N > 0)")
             for name, param in model.named_parameters():
                 param.requires_grad_(name.startswith("semantic."))
+        if state is None and config.paint_classes is not None:
+            self.model_cfg = with_painted_classes(self.model_cfg, config.paint_classes, self.classes)
+            model.cfg = self.model_cfg
         if config.input_size and config.input_size != self.model_cfg.input_size:
             self.model_cfg = self.model_cfg.model_copy(update={"input_size": config.input_size})
             model.cfg = self.model_cfg
         self.model = model.to(self.device)
         size, depth = self.model_cfg.input_size, self.model_cfg.semantic_head.depth_inputs
-        if depth and not self.model_cfg.semantic_head.convs:
-            raise InputError("--depth-inputs feed a dense semantic head (--semantic-convs N, N > 0)")
+        if depth and config.augment:
+            raise InputError(
+                "the model's semantic head reads depth (--depth-inputs, or a depth-aware --from), which augmentation "
+                "does not move yet: add --no-augment, or --no-depth-inputs for a fresh RGB-only head"
+            )
         sets = [
             CocoSegmentation(
                 root,
@@ -365,6 +390,11 @@ class Trainer:
         for s in sets:
             if len(s) == 0:
                 raise InputError(f"{s.files.annotations}: the train split has no images")
+            if depth and not s.has_depth:
+                raise InputError(
+                    f"{s.files.images}: no depth beside the images ({depth_folder(s.files.images)}), which the "
+                    "depth-aware head reads: render the set again with `semcli synth --dataset`, or --no-depth-inputs"
+                )
         self.train_set: CocoSegmentation | JoinedSplits = sets[0] if len(sets) == 1 else JoinedSplits(sets)
         self.val_set = self._val_set(size)
         self.iters_per_epoch = math.ceil(
@@ -406,6 +436,11 @@ class Trainer:
             return None
         depth = self.model_cfg.semantic_head.depth_inputs
         val_set = CocoSegmentation(self.config.data, split, self.classes, size, train=False, depth=depth)
+        if depth and not val_set.has_depth:
+            raise InputError(
+                f"{val_set.files.images}: no depth beside the validation images ({depth_folder(val_set.files.images)}),"
+                " which the depth-aware head reads: render the set again with `semcli synth --dataset`"
+            )
         val_set.ground_truth()  # a split that cannot be scored fails now, not after the first epoch
         return val_set
 

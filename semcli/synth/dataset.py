@@ -18,7 +18,7 @@ from pycocotools import mask as mask_utils
 from semcli.atomic import output_folder, write_atomically
 from semcli.classes import SEGMENTATION_CLASSES, SemanticClass
 from semcli.geometry import CameraIntrinsics, RigidTransform, rotation_zyx
-from semcli.segmentation.data import DEPTH_FOLDER
+from semcli.segmentation.layout import depth_file, depth_folder
 from semcli.synth.camera import COLOR_OFFSET, d455_intrinsics, link_to, make_trajectory
 from semcli.synth.noise import depth_millimetres
 from semcli.synth.render import CameraResponse, Hits, Raycaster, shade
@@ -219,7 +219,7 @@ def write_dataset(root: Path, spec: DatasetSpec) -> dict[str, int]:
     for name, n_images in zip(SPLITS, spec.split, strict=True):
         output_folder(root / name)
         output_folder(root / "labels" / name)
-        output_folder(root / DEPTH_FOLDER / name)
+        output_folder(depth_folder(root / name))
         images: list[dict] = []
         annotations: list[dict] = []
         while len(images) < n_images:
@@ -231,7 +231,7 @@ def write_dataset(root: Path, spec: DatasetSpec) -> dict[str, int]:
                 write_atomically(root / name / f"{stem}.jpg", jpeg)
                 write_atomically(root / "labels" / name / f"{stem}_class.png", encode_png(hits.class_image))
                 write_atomically(root / "labels" / name / f"{stem}_instance.png", encode_png(hits.instance_image))
-                write_atomically(root / DEPTH_FOLDER / name / f"{stem}.png", encode_png(depth_millimetres(hits.depth)))
+                write_atomically(depth_file(root / name, f"{stem}.jpg"), encode_png(depth_millimetres(hits.depth)))
                 images.append(
                     {
                         "id": image_id,
