@@ -45,15 +45,15 @@ noisy_session:                    # mapped with --set fusion.registration=true (
 # "Segmentation"; the depth-aware head since the thirteenth session): `make demo` semantic cell accuracy >= 90%
 # (94.8%), ground IoU >= 90% (94.4%) and stairs IoU >= 85% (95.1%; the RGB head before it 94.4 / 93.9 / 90.8%, and a
 # replay of that one's training on another machine 74.8% stairs IoU: sample_data/README.md), the seed-11 session
-# >= 85% (90.4%). Not met: person/door >= 50% (with the recorded labels the map's person IoU is 40.9%: the bar is
+# >= 85% (94.4%). Not met: person/door >= 50% (with the recorded labels the map's person IoU is 40.9%: the bar is
 # beyond the fusion, not only the segmenter); the test split's mask mAP >= 35% (8.5%), AP50 >= 65% (17.1%),
-# per-pixel semantic accuracy >= 92% (89.2%; sample_data/README.md records where the training runs stand). The
+# per-pixel semantic accuracy >= 92% (89.6%; sample_data/README.md records where the training runs stand). The
 # bars below are not the measured figures minus a margin: each says what a map user relies on, against references
 # that do not come from the model:
 # - unseen_scenes: `semcli synth --dataset D --seed 7 --split 0,0,60` (wide domain, scenes never in training,
 #   which used seed 2), `semcli eval --model sample_data/segmenter.pt --data D --split test`. Labelling every
 #   pixel ground scores pixel accuracy 0.485 and ground IoU 0.485 there (README, "Segmentation", gives the
-#   command): the bars ask a clear margin over that (pixel accuracy 0.65; measured 0.921, the RGB head 0.807).
+#   command): the bars ask a clear margin over that (pixel accuracy 0.65; measured 0.925, the RGB head 0.807).
 #   Mask/box mAP bars only say "detects instances at all" (an untrained model scores 0); stairs IoU >= 0.2 says
 #   "labels a good part of the stairs" (a floor finder, as every model before the fifth session's, scores 0).
 # - demo_map: `semcli build-map` on the sample session (make demo), scored against its ground-truth class grid.
@@ -68,7 +68,7 @@ noisy_session:                    # mapped with --set fusion.registration=true (
 #   IoU >= 0.25: issue 8 began with a staircase painted obstacle, IoU 0.5%) and beat what labelling every observed
 #   cell ground scores on that same map (82.5-85.5% here), the reference that needs no model. The RGB-only head of
 #   the twelfth session failed both on seeds 13 and 15 (stairs IoU 26.2 / 0.1%, cell accuracy 79.3 / 80.5% against
-#   83.2 / 84.8%); the depth-aware head (thirteenth session) scores stairs IoU 54-96%, cell accuracy 88.4-94.7%.
+#   83.1 / 84.7%); the depth-aware head (thirteenth session) scores stairs IoU 93-96%, cell accuracy 93.2-94.9%.
 segmenter:
   checkpoint: sample_data/segmenter.pt
   unseen_sessions:
