@@ -4,6 +4,7 @@ input (and its errors), the training corruption's rates, and a head that learns 
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -118,9 +119,7 @@ def test_the_data_set_gives_the_depth_grid_or_zeros_and_names_a_bad_depth_file(t
     (tmp_path / "depth" / "train" / "001.png").unlink()
     with pytest.raises(InputError, match=r"depth/train/001\.png: missing"):
         data[1]
-    for p in (tmp_path / "depth" / "train").iterdir():
-        p.unlink()
-    (tmp_path / "depth" / "train").rmdir()
+    shutil.rmtree(tmp_path / "depth" / "train")
     _, no_depth, _ = CocoSegmentation(tmp_path, "train", CLASSES, 64, depth=True)[0]
     assert not no_depth["depth"].any()  # a set without depth (COCO): unknown everywhere
 
@@ -192,9 +191,7 @@ def test_depth_inputs_need_a_dense_head_and_no_augmentation_and_depth_in_every_s
     config |= {"semantic_convs": 1, "depth_inputs": True, "val_split": None, "check_data": False}
     with pytest.raises(InputError, match="add --no-augment, or --no-depth-inputs"):
         Trainer(TrainConfig.model_validate(config))
-    for p in (tmp_path / "data" / "depth" / "train").iterdir():
-        p.unlink()
-    (tmp_path / "data" / "depth" / "train").rmdir()
+    shutil.rmtree(tmp_path / "data" / "depth" / "train")
     with pytest.raises(InputError, match=r"data/train: no depth beside the images"):
         Trainer(TrainConfig.model_validate({**config, "augment": False}))
 
@@ -235,9 +232,7 @@ def test_the_cli_flag_builds_a_depth_aware_head_finetune_can_drop_it_and_eval_wa
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "add --no-augment, or --no-depth-inputs" in err[0], err
     assert semcli_exit(*finetune, "--no-depth-inputs") == 0
-    for p in (tmp_path / "data" / "depth" / "train").iterdir():
-        p.unlink()
-    (tmp_path / "data" / "depth" / "train").rmdir()
+    shutil.rmtree(tmp_path / "data" / "depth" / "train")
     out = tmp_path / "eval"
     assert (
         semcli_exit(

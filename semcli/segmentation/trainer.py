@@ -279,6 +279,15 @@ def with_painted_classes(cfg: ModelConfig, names: list[str], classes: list[str])
     return cfg.model_copy(update={"semantic_head": head})
 
 
+def require_depth(data: CocoSegmentation) -> None:
+    """InputError naming the split's images when the set has no depth beside them for a depth-aware head."""
+    if not data.has_depth:
+        raise InputError(
+            f"{data.files.images}: no depth beside the images ({depth_folder(data.files.images)}), which the "
+            "depth-aware head reads: render the set again with `semcli synth --dataset`, or --no-depth-inputs"
+        )
+
+
 def model_from_checkpoint(
     path: Path,
     classes: list[str],
@@ -390,11 +399,8 @@ class Trainer:
         for s in sets:
             if len(s) == 0:
                 raise InputError(f"{s.files.annotations}: the train split has no images")
-            if depth and not s.has_depth:
-                raise InputError(
-                    f"{s.files.images}: no depth beside the images ({depth_folder(s.files.images)}), which the "
-                    "depth-aware head reads: render the set again with `semcli synth --dataset`, or --no-depth-inputs"
-                )
+            if depth:
+                require_depth(s)
         self.train_set: CocoSegmentation | JoinedSplits = sets[0] if len(sets) == 1 else JoinedSplits(sets)
         self.val_set = self._val_set(size)
         self.iters_per_epoch = math.ceil(
@@ -436,11 +442,8 @@ class Trainer:
             return None
         depth = self.model_cfg.semantic_head.depth_inputs
         val_set = CocoSegmentation(self.config.data, split, self.classes, size, train=False, depth=depth)
-        if depth and not val_set.has_depth:
-            raise InputError(
-                f"{val_set.files.images}: no depth beside the validation images ({depth_folder(val_set.files.images)}),"
-                " which the depth-aware head reads: render the set again with `semcli synth --dataset`"
-            )
+        if depth:
+            require_depth(val_set)
         val_set.ground_truth()  # a split that cannot be scored fails now, not after the first epoch
         return val_set
 
