@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 from semcli.geometry import RigidTransform
+from semcli.session.images import depth_millimetres
 from semcli.synth.camera import Trajectory, make_trajectory
 from semcli.synth.imu import GRAVITY, ImuNoise, ideal_imu, imu_samples
 from semcli.synth.noise import (
     DepthNoise,
     PoseError,
-    depth_millimetres,
     flying_pixels,
     noisy_depth,
     perturbed,

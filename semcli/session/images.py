@@ -57,6 +57,12 @@ def color_rgb(msg: Any, label: str) -> np.ndarray:
     return m.image_array(msg, label)
 
 
+def depth_millimetres(depth_m: np.ndarray) -> np.ndarray:
+    """16UC1 depth as the RealSense driver publishes it: metres (0 invalid) as uint16 millimetres, rounded and
+    clipped to the 16-bit range."""
+    return np.clip(np.rint(np.asarray(depth_m, np.float64) * 1000.0), 0, 65535).astype(np.uint16)
+
+
 def depth_metres(msg: Any, label: str, units_m: float) -> np.ndarray:
     """(H, W) float32 depth in metres: integer encodings times ``units_m``, 32FC1 as is; NaN/inf -> 0."""
     if is_compressed(msg):

@@ -24,6 +24,7 @@ from semcli.errors import InputError
 from semcli.geometry import RigidTransform
 from semcli.session import folders, gravity
 from semcli.session.frames import Pairing, open_source
+from semcli.session.images import depth_millimetres
 from semcli.session.recorder import SessionFrameWriter
 from semcli.session.writer import SessionWriter
 
@@ -50,11 +51,6 @@ class ImportReport:
             f"{p.depth_without_color} depth without color, {p.color_unused} unused color), {self.imu_samples} IMU "
             f"samples, {'aligned' if self.aligned else 'raw'} depth"
         )
-
-
-def metres_to_mm(depth_m: np.ndarray) -> np.ndarray:
-    """float32 metres (0 invalid) as uint16 millimetres, rounded and clipped to the 16-bit range."""
-    return np.clip(np.rint(depth_m.astype(np.float64) * 1000.0), 0, 65535).astype(np.uint16)
 
 
 def import_recording(src: Path, out: Path, *, compress: str = "none") -> ImportReport:
@@ -87,7 +83,7 @@ def import_recording(src: Path, out: Path, *, compress: str = "none") -> ImportR
                 if frame.pose is not None:
                     fw.write_pose(frame.stamp_ns, frame.pose)
                 fw.write_imu(frame.imu)
-                fw.write_pair(frame.stamp_ns, frame.color, frame.stamp_ns, metres_to_mm(frame.depth))
+                fw.write_pair(frame.stamp_ns, frame.color, frame.stamp_ns, depth_millimetres(frame.depth))
                 frames += 1
                 imu += len(frame.imu)
             if frames == 0:

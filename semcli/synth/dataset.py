@@ -19,8 +19,8 @@ from semcli.atomic import output_folder, write_atomically
 from semcli.classes import SEGMENTATION_CLASSES, SemanticClass
 from semcli.geometry import CameraIntrinsics, RigidTransform, rotation_zyx
 from semcli.segmentation.layout import depth_file, depth_folder
+from semcli.session.images import depth_millimetres
 from semcli.synth.camera import COLOR_OFFSET, d455_intrinsics, link_to, make_trajectory
-from semcli.synth.noise import depth_millimetres
 from semcli.synth.render import CameraResponse, Hits, Raycaster, shade
 from semcli.synth.scene import Scene, make_scene, make_varied_scene, surface_height
 from semcli.synth.sensor import color_view

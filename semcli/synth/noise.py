@@ -154,8 +154,3 @@ def noisy_depth(
     z = np.where(ok, fb / np.where(ok, disparity, 1.0), 0.0)
     ok &= (z >= noise.min_depth) & (z <= noise.max_depth)
     return np.where(ok, z, 0.0).astype(np.float32)
-
-
-def depth_millimetres(depth: np.ndarray) -> np.ndarray:
-    """16UC1 depth (mm, 0 invalid) from metres, as the RealSense driver publishes it."""
-    return np.clip(np.rint(np.asarray(depth, float) * 1000.0), 0, 65535).astype(np.uint16)

@@ -13,10 +13,11 @@ from PIL import Image
 
 from semcli.geometry import RigidTransform
 from semcli.session import topics
+from semcli.session.images import depth_millimetres
 from semcli.session.writer import SessionWriter
 from semcli.synth.camera import COLOR_OFFSET, DEPTH_OFFSET, IMU_OFFSET, d455_intrinsics, link_to, make_trajectory
 from semcli.synth.imu import RATE_HZ, ImuNoise, imu_samples
-from semcli.synth.noise import DepthNoise, PoseError, depth_millimetres, perturbed, pose_errors
+from semcli.synth.noise import DepthNoise, PoseError, perturbed, pose_errors
 from semcli.synth.render import Raycaster
 from semcli.synth.scene import Scene, make_scene
 from semcli.synth.sensor import capture
