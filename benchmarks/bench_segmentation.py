@@ -10,6 +10,8 @@ import pytest
 import torch
 
 from semcli.config import REPO_ROOT
+from semcli.geometry import CameraIntrinsics, RigidTransform
+from semcli.pipeline.register import depth_in_color
 from semcli.segmentation.config import load_model_config
 from semcli.segmentation.postprocess import postprocess
 from semcli.segmentation.predictor import Predictor
@@ -106,3 +108,14 @@ def test_dense_labels_of_a_sample_frame(benchmark, depth_guide: float) -> None:
         dense_class_image, args=(logits, shape, frame.depth, depth_guide), rounds=50, warmup_rounds=2
     )
     assert image.shape == shape
+
+
+def test_depth_registered_to_color_848x480(benchmark) -> None:
+    """A raw 848x480 depth frame registered to a 1280x720 color image with the D455's 59 mm offset, as build-map does
+    for sessions recorded without aligned depth before the depth-aware head reads it (a floor receding 1-4 m)."""
+    kd = CameraIntrinsics.from_hfov(848, 480, 87.0)
+    kc = CameraIntrinsics.from_hfov(1280, 720, 90.0)
+    depth = np.ascontiguousarray(np.broadcast_to(np.linspace(4.0, 1.0, 480, dtype=np.float32)[:, None], (480, 848)))
+    ext = RigidTransform(np.eye(3), np.array([-0.059, 0.0, 0.0]))
+    out = benchmark.pedantic(depth_in_color, args=(depth, kd, ext, kc), rounds=50, warmup_rounds=2)
+    assert out.shape == (720, 1280)

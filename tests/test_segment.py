@@ -49,6 +49,7 @@ def test_model_segmenter_maps_checkpoint_classes_by_name(tmp_path: Path, monkeyp
 
     class FakePredictor:
         classes = ("person", "ground", "chair")  # a checkpoint with its own class order
+        cfg = types.SimpleNamespace(semantic_head=types.SimpleNamespace(depth_inputs=False))
 
         @classmethod
         def from_checkpoint(cls, path: Path, score_threshold: float = 0.3) -> FakePredictor:
@@ -70,6 +71,10 @@ def test_model_segmenter_maps_checkpoint_classes_by_name(tmp_path: Path, monkeyp
     frame = _frame(None)
     assert seg(frame).tolist() == [[b, p, g], [b, p, b]]  # unknown "chair" -> background
     assert calls["guide"][0] is frame.depth and calls["guide"][1] == 0.07  # aligned depth guides the labels
-    frame.aligned = False
+    frame.aligned = False  # raw depth from a camera one unit to the color camera's left: registered, one column on
+    frame.depth_to_color = RigidTransform(np.eye(3), np.array([1.0, 0.0, 0.0]))
     seg(frame)
-    assert calls["guide"][0] is None  # unregistered depth is in another image: no guide
+    np.testing.assert_array_equal(calls["guide"][0], [[0.0, 1.0, 1.0], [0.0, 1.0, 1.0]])
+    plain = make_segmenter("model", ckpt, 0.45, depth_guide=0.0)  # neither a guide nor a depth-aware head
+    plain(frame)
+    assert calls["guide"][0] is None

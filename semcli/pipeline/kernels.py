@@ -1,4 +1,4 @@
-"""numba kernels for the per-point loops of the map stages (cloud, height, fusion).
+"""numba kernels for the per-point loops of the map stages (cloud, height, fusion) and of depth registration.
 
 Compiled in nopython mode with ``cache=True`` (once per machine) and without fastmath, so results follow IEEE
 arithmetic; ``error_model="numpy"`` only drops Python's division-by-zero check (x/0 gives inf/nan as in NumPy),
@@ -114,6 +114,51 @@ def cloud_kernel(
             labels[n] = class_image[vc, uc]
             n += 1
     return n
+
+
+@njit(**_JIT)
+def register_depth_kernel(
+    depth: np.ndarray, kd: np.ndarray, rotation: np.ndarray, translation: np.ndarray, kc: np.ndarray, out: np.ndarray
+) -> None:
+    """Depth registered to the color camera: each measured depth pixel (v, u), its corners (u ± ½, v ± ½) at its
+    depth moved by (rotation, translation) and projected with ``kc`` (fx, fy, cx, cy; ``kd`` the depth camera's),
+    fills the color pixels whose centres its footprint covers with the color-frame depth of its centre, the nearest
+    surface kept where footprints overlap (a z-buffer). ``out`` (color rows, cols) holds zeros on entry."""
+    hc, wc = out.shape
+    rows, cols = depth.shape
+    for v in range(rows):
+        for u in range(cols):
+            z = depth[v, u]
+            if not z > 0.0:  # 0 or nan: not measured
+                continue
+            ua, va, za = _moved_pixel(u - 0.5, v - 0.5, z, kd, rotation, translation, kc)
+            ub, vb, zb = _moved_pixel(u + 0.5, v + 0.5, z, kd, rotation, translation, kc)
+            zc = _moved_pixel(u, v, z, kd, rotation, translation, kc)[2]
+            if za <= 0.0 or zb <= 0.0 or zc <= 0.0:
+                continue
+            # the color pixels whose centre c has lo <= c < hi on each axis
+            u0, u1 = max(math.ceil(min(ua, ub)), 0), min(math.ceil(max(ua, ub)), wc)
+            v0, v1 = max(math.ceil(min(va, vb)), 0), min(math.ceil(max(va, vb)), hc)
+            for r in range(v0, v1):
+                for c in range(u0, u1):
+                    held = out[r, c]
+                    if held == 0.0 or zc < held:
+                        out[r, c] = zc
+
+
+@njit(inline="always", **_JIT)
+def _moved_pixel(
+    u: float, v: float, z: float, kd: np.ndarray, rotation: np.ndarray, translation: np.ndarray, kc: np.ndarray
+) -> tuple[float, float, float]:
+    """Depth-image point (u, v) at depth z back-projected with ``kd``, moved into the color frame and projected
+    with ``kc``: its color pixel coordinates and color-frame depth (the coordinates are meaningless when z <= 0)."""
+    x = (u - kd[2]) / kd[0] * z
+    y = (v - kd[3]) / kd[1] * z
+    xc = rotation[0, 0] * x + rotation[0, 1] * y + rotation[0, 2] * z + translation[0]
+    yc = rotation[1, 0] * x + rotation[1, 1] * y + rotation[1, 2] * z + translation[1]
+    zc = rotation[2, 0] * x + rotation[2, 1] * y + rotation[2, 2] * z + translation[2]
+    uc, vc = _project(kc[0], kc[1], kc[2], kc[3], xc, yc, zc)
+    return uc, vc, zc
 
 
 @njit(inline="always", **_JIT)

@@ -10,6 +10,7 @@ import numpy as np
 from semcli.classes import SemanticClass
 from semcli.errors import InputError
 from semcli.frame import Frame
+from semcli.pipeline.register import color_depth
 
 
 class Segmenter(Protocol):
@@ -44,9 +45,9 @@ def _class_lut(names: list[str] | tuple[str, ...]) -> np.ndarray:
 class ModelSegmenter:
     """The trained YOLACT model (semcli.segmentation.predictor): its class image, the instance masks flattened by
     score or, with a dense semantic head, its labels with the masks of the checkpoint's ``instance_classes`` (none
-    in the shipped one) painted over them. A frame's depth, when
-    aligned to color, is the input of a depth-aware head and guides the labels onto depth edges (``depth_guide`` > 0,
-    segmentation/depth_guided.py); frames without get the head's RGB-only labels, plainly upsampled."""
+    in the shipped one) painted over them. A frame's depth in the color image's pixels (registered to it when
+    recorded raw, register.py) is the input of a depth-aware head and guides the labels onto depth edges
+    (``depth_guide`` > 0, segmentation/depth_guided.py)."""
 
     def __init__(self, checkpoint: Path, score_threshold: float, depth_guide: float = 0.0) -> None:
         if not Path(checkpoint).is_file():
@@ -56,11 +57,12 @@ class ModelSegmenter:
         self._predictor: Any = Predictor.from_checkpoint(Path(checkpoint), score_threshold=score_threshold)
         self._lut = _class_lut(self._predictor.classes)
         self.depth_guide = depth_guide
+        self._reads_depth = depth_guide > 0 or self._predictor.cfg.semantic_head.depth_inputs
 
     def __call__(self, frame: Frame) -> np.ndarray:
         if frame.color is None:
             raise InputError(f"frame {frame.index} has no color image; the model segmenter needs color")
-        depth = frame.depth if frame.aligned else None
+        depth = color_depth(frame) if self._reads_depth else None
         return self._lut[self._predictor.class_image(frame.color, depth, self.depth_guide)]
 
 
