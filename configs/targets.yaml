@@ -69,10 +69,14 @@ noisy_session:                    # mapped with --set fusion.registration=true (
 #   cell ground scores on that same map (82.5-85.5% here), the reference that needs no model. The RGB-only head of
 #   the twelfth session failed both on seeds 13 and 15 (stairs IoU 26.2 / 0.1%, cell accuracy 79.3 / 80.5% against
 #   83.1 / 84.7%); the depth-aware head (thirteenth session) scores stairs IoU 93-96%, cell accuracy 93.2-94.9%.
+#   raw_depth_sessions: the same bars for seed 15 rendered with `--depth-stream raw` (depth from the left imager, not
+#   registered to color): before the map registered such depth, the head ran without it there and scored stairs
+#   IoU 0.0%, cell accuracy 75.6% against 84.7% all-ground; registered (fourteenth session) 93.4%, 93.9%.
 segmenter:
   checkpoint: sample_data/segmenter.pt
   unseen_sessions:
     sessions: [[12, 0.12, 0.30], [13, 0.15, 0.28], [14, 0.17, 0.25], [15, 0.20, 0.24], [16, 0.14, 0.33]]
+    raw_depth_sessions: [[15, 0.20, 0.24]]
     stairs_iou: 0.25
   test_set: {seed: 7, images: 60}
   unseen_scenes:

@@ -1,7 +1,7 @@
 """Users' regression run for the shipped segmenter (issue 8): the quality bars of configs/targets.yaml `segmenter`,
 measured on a test set regenerated from a seed whose scenes were never in training (enough images that a bar is
-stable), on the sample session's map, which `make demo` builds with this checkpoint, and on the maps of five
-sessions rendered with seeds and stair sizes never used in training."""
+stable), on the sample session's map, which `make demo` builds with this checkpoint, and on the maps of sessions
+rendered with seeds and stair sizes never used in training (one of them recorded with raw, unregistered depth)."""
 
 from __future__ import annotations
 
@@ -57,15 +57,20 @@ def test_the_demo_map_made_with_the_shipped_segmenter_finds_the_floor_and_stairs
     assert report["segmenter_pixel_accuracy"] >= bars["segmenter_pixel_accuracy"]
 
 
-@pytest.mark.parametrize("session", TARGETS["unseen_sessions"]["sessions"], ids=lambda s: f"seed{s[0]}")
+UNSEEN = TARGETS["unseen_sessions"]
+SESSIONS = [(*s, "aligned") for s in UNSEEN["sessions"]] + [(*s, "raw") for s in UNSEEN["raw_depth_sessions"]]
+
+
+@pytest.mark.parametrize("session", SESSIONS, ids=lambda s: f"seed{s[0]}-{s[3]}")
 def test_maps_of_unseen_sessions_find_the_staircase_and_beat_calling_everything_ground(
-    tmp_path: Path, session: list[float]
+    tmp_path: Path, session: tuple[float, float, float, str]
 ) -> None:
     """An unseen staircase is labelled stairs in good part, and the class layer says more than "all floor": cell
-    accuracy above the share of the map's observed cells whose true class is ground."""
-    seed, riser, tread = session
+    accuracy above the share of the map's observed cells whose true class is ground. A session recorded with raw
+    depth gets the same bars: the map registers its depth to the color image for the depth-aware head."""
+    seed, riser, tread, stream = session
     recording, out = tmp_path / "s.mcap", tmp_path / "map"
-    argv = ["--seed", str(int(seed)), "--riser", str(riser), "--tread", str(tread)]
+    argv = ["--seed", str(int(seed)), "--riser", str(riser), "--tread", str(tread), "--depth-stream", stream]
     assert semcli_exit("synth", "--out", str(recording), *argv) == 0
     assert semcli_exit("build-map", str(recording), "--model", CHECKPOINT, "--out", str(out)) == 0
     accuracy = json.loads((out / "report.json").read_text())["accuracy"]
@@ -73,5 +78,5 @@ def test_maps_of_unseen_sessions_find_the_staircase_and_beat_calling_everything_
     scored = (layers["classes"] != 255) & (layers["ground_truth_classes"] != 255)  # the cells accuracy scores
     assert int(scored.sum()) == accuracy["semantic_cells"]
     all_ground = float(np.mean(layers["ground_truth_classes"][scored] == 1))
-    assert accuracy["iou"]["stairs"] >= TARGETS["unseen_sessions"]["stairs_iou"]
+    assert accuracy["iou"]["stairs"] >= UNSEEN["stairs_iou"]
     assert accuracy["semantic_accuracy"] > all_ground, (accuracy["semantic_accuracy"], all_ground)

@@ -148,6 +148,29 @@ def test_ground_truth_grid_holds_floor_and_stair_heights(session: Path) -> None:
     assert np.all((np.abs(door_y - room[2]) < 0.12) | (np.abs(door_y - room[3]) < 0.12))
 
 
+def test_a_raw_depth_stream_is_the_left_imagers_view_with_the_d455s_extrinsics(tmp_path: Path) -> None:
+    """--depth-stream raw: the depth topic with its own camera info, read back unaligned with the color camera
+    59 mm to the depth camera's right (p_color = p_depth − (0.059, 0, 0)), and its depth registered to color
+    close to what the aligned twin of the same seed records where both are known."""
+    from semcli.pipeline.register import color_depth
+    from semcli.session.frames import Source
+
+    spec = SessionSpec(seed=5, frames=2, width=160, height=96, depth_stream="raw")
+    write_session(tmp_path / "raw.mcap", spec)
+    write_session(tmp_path / "aligned.mcap", SessionSpec(seed=5, frames=2, width=160, height=96))
+    raw = next(iter(Source(tmp_path / "raw.mcap").frames()))
+    aligned = next(iter(Source(tmp_path / "aligned.mcap").frames()))
+    assert not raw.aligned and aligned.aligned
+    np.testing.assert_allclose(raw.depth_to_color.translation, [-0.059, 0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(raw.depth_to_color.rotation, np.eye(3), atol=1e-9)
+    np.testing.assert_array_equal(raw.color, aligned.color)  # the first frame draws the same color noise
+    registered = color_depth(raw)
+    both = (registered > 0) & (aligned.depth > 0)
+    assert both.mean() > 0.85
+    rel = np.abs(registered[both] - aligned.depth[both]) / aligned.depth[both]
+    assert np.median(rel) < 0.01  # two independent noise draws of the same surfaces
+
+
 @pytest.mark.parametrize(
     "args",
     [
@@ -158,6 +181,7 @@ def test_ground_truth_grid_holds_floor_and_stair_heights(session: Path) -> None:
         ["--out", "a.mcap", "--scene", "castle"],
         ["--out", "a.mcap", "--frames", "0"],
         ["--out", "a.mcap", "--depth-noise", "perfect"],
+        ["--out", "a.mcap", "--depth-stream", "registered"],
         ["--out", "a.mcap", "--pose-translation-std", "-0.01"],
     ],
 )

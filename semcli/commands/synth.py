@@ -14,6 +14,7 @@ SCENES = ("stairs", "random", "walk")
 MOUNTS = ("handheld", "robot")
 COLOR_FORMATS = ("jpeg", "raw")
 DEPTH_NOISES = ("ideal", "stereo")
+DEPTH_STREAMS = ("aligned", "raw")
 DEFAULT_SPLIT = (500, 150, 150)
 
 
@@ -82,6 +83,13 @@ def command(
             help="ideal (independent per-pixel disparity noise) or stereo (correlated noise, flying pixels, holes).",
         ),
     ] = "ideal",
+    depth_stream: Annotated[
+        str,
+        typer.Option(
+            "--depth-stream",
+            help="aligned (depth registered to color) or raw (the depth camera's own view, registered by the map).",
+        ),
+    ] = "aligned",
     pose_rotation_std: Annotated[
         float, typer.Option("--pose-rotation-std", help="Std (degrees) of the published /tf rotation error.")
     ] = 0.0,
@@ -137,6 +145,7 @@ def command(
         steps=steps,
         color_format=_choice(color, COLOR_FORMATS, "--color"),
         grid_resolution=grid_resolution,
+        depth_stream=_choice(depth_stream, DEPTH_STREAMS, "--depth-stream"),
         depth_noise=STEREO_NOISE if _choice(depth_noise, DEPTH_NOISES, "--depth-noise") == "stereo" else DepthNoise(),
         pose_error=PoseError(pose_rotation_std, pose_translation_std, pose_drift),
     )

@@ -1,4 +1,5 @@
-"""One capture of the simulated D455: shaded color, noisy aligned depth and the exact labels of each pixel."""
+"""One capture of the simulated D455: shaded color, noisy aligned depth and the exact labels of each pixel, or the
+unregistered depth stream of the left imager."""
 
 from __future__ import annotations
 
@@ -62,6 +63,18 @@ def capture(
         holes = depth_holes(color, glossy, noise, rng)
     depth = noisy_depth(hits.depth, measurable, noise, rng, holes)
     return Capture(color, depth, hits.depth, hits.class_image, hits.instance_image, pose_color)
+
+
+def raw_depth(
+    caster: Raycaster, pose_map_link: RigidTransform, k: CameraIntrinsics, noise: DepthNoise, rng: np.random.Generator
+) -> np.ndarray:
+    """The depth stream as a D455 records it unregistered (the depth optical frame, the left imager, intrinsics
+    ``k``): the left imager's view, measured where the right imager sees the point too, with the disparity noise
+    (no dark or glossy holes: those are modelled on the color image)."""
+    left = pose_map_link.compose(link_to(DEPTH_OFFSET))
+    right = pose_map_link.compose(link_to(DEPTH_OFFSET + np.array([0.0, -BASELINE, 0.0])))
+    hits = caster.view(k, left)
+    return noisy_depth(hits.depth, caster.seen_from(hits, right.translation, k, right), noise, rng)
 
 
 def glossy_highlights(

@@ -20,7 +20,7 @@ from semcli.synth.imu import RATE_HZ, ImuNoise, imu_samples
 from semcli.synth.noise import DepthNoise, PoseError, perturbed, pose_errors
 from semcli.synth.render import Raycaster
 from semcli.synth.scene import Scene, make_scene
-from semcli.synth.sensor import capture
+from semcli.synth.sensor import capture, raw_depth
 from semcli.synth.truth import ground_truth_grid
 
 START_NS = 1_700_000_000_000_000_000
@@ -45,6 +45,9 @@ class SessionSpec:
     """"jpeg" (CompressedImage) or "raw" (rgb8 Image)."""
     jpeg_quality: int = 90
     grid_resolution: float = 0.02
+    depth_stream: str = "aligned"
+    """"aligned" (registered to color, as the RealSense ROS wrapper's aligned_depth_to_color) or "raw" (the left
+    imager's own view on the depth topic, with its camera info; the map registers it)."""
     depth_noise: DepthNoise = field(default_factory=DepthNoise)
     imu_noise: ImuNoise = field(default_factory=ImuNoise)
     pose_error: PoseError = field(default_factory=PoseError)
@@ -134,11 +137,17 @@ def render_session(
             published = pose_link if errors is None else perturbed(pose_link, errors[i])
             w.write_tf(ns, topics.MAP_FRAME, topics.BASE_FRAME, published)
             w.write_camera_info(topics.COLOR_INFO, ns, topics.COLOR_OPTICAL_FRAME, k)
-            w.write_camera_info(topics.ALIGNED_DEPTH_INFO, ns, topics.COLOR_OPTICAL_FRAME, k)
             if spec.color_format == "jpeg":
                 w.write_color_compressed(ns, encode_jpeg(cap.color, spec.jpeg_quality), "jpeg")
             else:
                 w.write_color(ns, cap.color)
-            w.write_depth(ns, depth_millimetres(cap.depth), aligned=True)
+            if spec.depth_stream == "raw":
+                w.write_camera_info(topics.DEPTH_INFO, ns, topics.DEPTH_OPTICAL_FRAME, k)
+                w.write_depth(
+                    ns, depth_millimetres(raw_depth(caster, pose_link, k, spec.depth_noise, noise_rng)), aligned=False
+                )
+            else:
+                w.write_camera_info(topics.ALIGNED_DEPTH_INFO, ns, topics.COLOR_OPTICAL_FRAME, k)
+                w.write_depth(ns, depth_millimetres(cap.depth), aligned=True)
             w.write_ground_truth_frame(ns, cap.class_image, cap.instance_image)
     return {"frames": spec.frames, "duration_s": duration, "bytes": path.stat().st_size}
