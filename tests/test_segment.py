@@ -71,7 +71,7 @@ def test_model_segmenter_maps_checkpoint_classes_by_name(tmp_path: Path, monkeyp
     frame = _frame(None)
     assert seg(frame).tolist() == [[b, p, g], [b, p, b]]  # unknown "chair" -> background
     assert calls["guide"][0] is frame.depth and calls["guide"][1] == 0.07  # aligned depth guides the labels
-    frame.aligned = False  # raw depth from a camera one unit to the color camera's left: registered, one column on
+    frame.aligned = False  # raw depth from a camera one unit to the color camera's right: registered, one column on
     frame.depth_to_color = RigidTransform(np.eye(3), np.array([1.0, 0.0, 0.0]))
     seg(frame)
     np.testing.assert_array_equal(calls["guide"][0], [[0.0, 1.0, 1.0], [0.0, 1.0, 1.0]])

@@ -120,25 +120,30 @@ def cloud_kernel(
 def register_depth_kernel(
     depth: np.ndarray, kd: np.ndarray, rotation: np.ndarray, translation: np.ndarray, kc: np.ndarray, out: np.ndarray
 ) -> None:
-    """Depth registered to the color camera: each measured depth pixel (v, u), its corners (u ± ½, v ± ½) at its
-    depth moved by (rotation, translation) and projected with ``kc`` (fx, fy, cx, cy; ``kd`` the depth camera's),
-    fills the color pixels whose centres its footprint covers with the color-frame depth of its centre, the nearest
-    surface kept where footprints overlap (a z-buffer). ``out`` (color rows, cols) holds zeros on entry."""
+    """Depth registered to the color camera: each measured depth pixel (v, u), its four corners (u ± ½, v ± ½) at
+    its depth moved by (rotation, translation) and projected with ``kc`` (fx, fy, cx, cy; ``kd`` the depth
+    camera's), fills the color pixels whose centres the corners' bounding box covers with the color-frame depth of
+    its centre, the nearest surface kept where footprints overlap (a z-buffer). ``out`` (color rows, cols) holds
+    zeros on entry."""
     hc, wc = out.shape
     rows, cols = depth.shape
     for v in range(rows):
         for u in range(cols):
             z = depth[v, u]
-            if not z > 0.0:  # 0 or nan: not measured
+            if not (z > 0.0 and z < np.inf):  # 0, nan or inf: not measured
                 continue
-            ua, va, za = _moved_pixel(u - 0.5, v - 0.5, z, kd, rotation, translation, kc)
-            ub, vb, zb = _moved_pixel(u + 0.5, v + 0.5, z, kd, rotation, translation, kc)
             zc = _moved_pixel(u, v, z, kd, rotation, translation, kc)[2]
-            if za <= 0.0 or zb <= 0.0 or zc <= 0.0:
-                continue
+            u_lo, u_hi, v_lo, v_hi, nearest = np.inf, -np.inf, np.inf, -np.inf, zc
+            for du in (-0.5, 0.5):  # the four corners: under a roll two of them alone would span too little
+                for dv in (-0.5, 0.5):
+                    uk, vk, zk = _moved_pixel(u + du, v + dv, z, kd, rotation, translation, kc)
+                    u_lo, u_hi, v_lo, v_hi = min(u_lo, uk), max(u_hi, uk), min(v_lo, vk), max(v_hi, vk)
+                    nearest = min(nearest, zk)
+            if not (nearest > 0.0 and u_lo > -1e7 and u_hi < 1e7 and v_lo > -1e7 and v_hi < 1e7):
+                continue  # behind the color camera, or projected to nonsense (nan, near-infinite)
             # the color pixels whose centre c has lo <= c < hi on each axis
-            u0, u1 = max(math.ceil(min(ua, ub)), 0), min(math.ceil(max(ua, ub)), wc)
-            v0, v1 = max(math.ceil(min(va, vb)), 0), min(math.ceil(max(va, vb)), hc)
+            u0, u1 = max(math.ceil(u_lo), 0), min(math.ceil(u_hi), wc)
+            v0, v1 = max(math.ceil(v_lo), 0), min(math.ceil(v_hi), hc)
             for r in range(v0, v1):
                 for c in range(u0, u1):
                     held = out[r, c]

@@ -1,12 +1,14 @@
-"""Depth registered to the color image, as a RealSense's aligned_depth_to_color stream holds it, for frames recorded
-with raw depth: the segmenter reads depth in the color image's pixels (a depth-aware head's input, the label guide).
+"""Depth registered to the color image (what a RealSense's aligned_depth_to_color stream holds, up to the value
+noted below), for frames recorded with raw depth: the segmenter reads depth in the color image's pixels (a
+depth-aware head's input, the label guide).
 
 Each measured depth pixel is back-projected with the depth intrinsics, moved by the depth-to-color extrinsics and
-projected with the color intrinsics; its footprint (the projections of its corners) fills the color pixels whose
-centres it covers, so a color image finer than the depth one gets no holes between projected centres, and where
-footprints overlap the nearest surface is kept (a z-buffer: what the color camera sees). Color pixels that no depth
-pixel reaches stay 0, unknown: the strip beside near objects that the depth camera sees behind them (occlusion) and
-the color image's border outside the depth camera's view. The value is the depth along the color optical axis.
+projected with the color intrinsics; its footprint (the bounding box of its four corners' projections) fills the
+color pixels whose centres it covers, so a color image finer than the depth one gets no holes between projected
+centres, and where footprints overlap the nearest surface is kept (a z-buffer: what the color camera sees). Color
+pixels that no depth pixel reaches stay 0, unknown: the strip beside near objects that the depth camera sees behind
+them (occlusion) and the color image's border outside the depth camera's view. The value is the depth along the
+color optical axis (librealsense's align block, the same method otherwise, copies the depth camera's z).
 Lens distortion is not modelled (semcli's camera model is the pinhole; the D4xx depth stream is rectified).
 """
 
