@@ -78,3 +78,6 @@ def test_model_segmenter_maps_checkpoint_classes_by_name(tmp_path: Path, monkeyp
     plain = make_segmenter("model", ckpt, 0.45, depth_guide=0.0)  # neither a guide nor a depth-aware head
     plain(frame)
     assert calls["guide"][0] is None
+    FakePredictor.cfg = types.SimpleNamespace(semantic_head=types.SimpleNamespace(depth_inputs=True))
+    make_segmenter("model", ckpt, 0.45, depth_guide=0.0)(frame)  # a depth-aware head reads it without the guide
+    np.testing.assert_array_equal(calls["guide"][0], [[0.0, 1.0, 1.0], [0.0, 1.0, 1.0]])

@@ -169,6 +169,9 @@ def test_a_raw_depth_stream_is_the_left_imagers_view_with_the_d455s_extrinsics(t
     assert both.mean() > 0.85
     rel = np.abs(registered[both] - aligned.depth[both]) / aligned.depth[both]
     assert np.median(rel) < 0.01  # two independent noise draws of the same surfaces
+    unregistered = (raw.depth > 0) & (aligned.depth > 0)  # the raw image is another view: pixel by pixel it differs
+    off = np.abs(raw.depth[unregistered] - aligned.depth[unregistered]) / aligned.depth[unregistered]
+    assert np.mean(off > 0.05) > 3 * np.mean(rel > 0.05)
 
 
 @pytest.mark.parametrize(
