@@ -73,7 +73,9 @@ def test_maps_of_unseen_sessions_find_the_staircase_and_beat_calling_everything_
     argv = ["--seed", str(int(seed)), "--riser", str(riser), "--tread", str(tread), "--depth-stream", stream]
     assert semcli_exit("synth", "--out", str(recording), *argv) == 0
     assert semcli_exit("build-map", str(recording), "--model", CHECKPOINT, "--out", str(out)) == 0
-    accuracy = json.loads((out / "report.json").read_text())["accuracy"]
+    report = json.loads((out / "report.json").read_text())
+    assert report["inputs"]["depth"].startswith("raw" if stream == "raw" else "aligned")
+    accuracy = report["accuracy"]
     layers = np.load(out / "map.npz")
     scored = (layers["classes"] != 255) & (layers["ground_truth_classes"] != 255)  # the cells accuracy scores
     assert int(scored.sum()) == accuracy["semantic_cells"]

@@ -99,6 +99,7 @@ def _map_into(
         inputs |= {"clock_jumps": {j.stream: j.count for j in source.clock_jumps}}
         inputs |= {"frames_in_session": len(source), "config_file": str(config_file) if config_file else None}
         inputs |= {"segmenter": cfg.segmenter.kind, "model": str(ckpt) if ckpt else None}
+        inputs |= {"depth": "aligned to color" if source.aligned else "raw (registered to color for the segmenter)"}
     return write_map(out, cfg, notes, result, classes, inputs, checked, accuracy, gt_grids, timing)
 
 
