@@ -47,15 +47,16 @@ done
 # synth` sessions, scenes drawn apart from any session's); validation stays wide3500's (runs/semantic_mixed2).
 # Thirteenth session: the same run with the head also reading each image's depth (--depth-inputs), and with no
 # instance masks painted over its labels (--paint-classes ""): the instance model's person masks covered plain
-# staircases. Its best validation epoch (pixel accuracy of the class image) is the shipped model:
-#   cp runs/semantic_depth/export.pt sample_data/segmenter.pt
+# staircases. Fourteenth session: the same step on a 16-epoch cosine (validation still rose at the 10-epoch run's
+# end). Its best validation epoch (pixel accuracy of the class image) is the shipped model:
+#   cp runs/semantic_depth16/export.pt sample_data/segmenter.pt
 if ! rendered runs/basic1000 test; then
   "$SEMCLI" synth --dataset runs/basic1000 --domain basic --seed 3 --split 800,100,100
 fi
 if ! rendered runs/basic800b train; then
   "$SEMCLI" synth --dataset runs/basic800b --domain basic --seed 4 --split 800,0,0
 fi
-SEM=runs/semantic_depth SEM_EPOCHS=10
+SEM=runs/semantic_depth16 SEM_EPOCHS=16
 if [ "$(RUN=$SEM done_epochs)" -lt "$SEM_EPOCHS" ]; then
   if [ ! -f "$SEM/last.pt" ]; then
     "$SEMCLI" train --data runs/wide3500 --add-data runs/basic1000 --add-data runs/basic800b --out "$SEM" --no-augment \
