@@ -41,6 +41,11 @@ class CameraIntrinsics:
         """The 3x3 camera matrix K."""
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
+    @property
+    def pinhole(self) -> np.ndarray:
+        """(fx, fy, cx, cy) as float64, the form the numba kernels take a camera in."""
+        return np.array([self.fx, self.fy, self.cx, self.cy], np.float64)
+
     def ray_x(self, u: np.ndarray) -> np.ndarray:
         """x/z of the ray through pixel column(s) ``u``: back-projection X = (u − cx)·Z/fx is ray_x(u)·Z."""
         return (np.asarray(u, np.float64) - self.cx) / self.fx

@@ -86,7 +86,7 @@ def semantic_cloud(
         ray_y,
         np.ascontiguousarray(frame.depth_to_color.rotation, np.float64),
         np.ascontiguousarray(frame.depth_to_color.translation, np.float64),
-        np.array([kc.fx, kc.fy, kc.cx, kc.cy], np.float64),
+        kc.pinhole,
         np.ascontiguousarray(class_image, np.uint8),
         float(min_depth),
         float(max_depth),

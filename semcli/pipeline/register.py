@@ -21,10 +21,6 @@ from semcli.geometry import CameraIntrinsics, RigidTransform
 from semcli.pipeline.kernels import register_depth_kernel
 
 
-def _pinhole(k: CameraIntrinsics) -> np.ndarray:
-    return np.array([k.fx, k.fy, k.cx, k.cy], np.float64)
-
-
 def depth_in_color(
     depth: np.ndarray, depth_k: CameraIntrinsics, depth_to_color: RigidTransform, color_k: CameraIntrinsics
 ) -> np.ndarray:
@@ -34,7 +30,7 @@ def depth_in_color(
     rotation = np.ascontiguousarray(depth_to_color.rotation, np.float64)
     translation = np.ascontiguousarray(depth_to_color.translation, np.float64)
     register_depth_kernel(
-        np.ascontiguousarray(depth, np.float32), _pinhole(depth_k), rotation, translation, _pinhole(color_k), out
+        np.ascontiguousarray(depth, np.float32), depth_k.pinhole, rotation, translation, color_k.pinhole, out
     )
     return out
 

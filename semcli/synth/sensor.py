@@ -42,6 +42,12 @@ def color_view(
     return shade(caster, hits, scene.materials, scene.lighting, texture_seed, rng), hits, pose_color
 
 
+def stereo_imagers(pose_map_link: RigidTransform) -> tuple[RigidTransform, RigidTransform]:
+    """T_map_optical of the left imager (the depth optical frame) and of the right one, BASELINE to its right."""
+    left = pose_map_link.compose(link_to(DEPTH_OFFSET))
+    return left, pose_map_link.compose(link_to(DEPTH_OFFSET + np.array([0.0, -BASELINE, 0.0])))
+
+
 def capture(
     caster: Raycaster,
     scene: Scene,
@@ -54,8 +60,7 @@ def capture(
     """Render the color view, then mask depth where either imager of the stereo pair cannot see the point."""
     color, hits, pose_color = color_view(caster, scene, pose_map_link, k, texture_seed, rng)
     measurable = np.ones_like(hits.depth, dtype=bool)
-    for offset in (DEPTH_OFFSET, DEPTH_OFFSET + np.array([0.0, -BASELINE, 0.0])):
-        imager = pose_map_link.compose(link_to(offset))
+    for imager in stereo_imagers(pose_map_link):
         measurable &= caster.seen_from(hits, imager.translation, k, imager)
     holes = None
     if noise.hole_dark_level > 0 or noise.hole_glossy_deg > 0:
@@ -71,8 +76,7 @@ def raw_depth(
     """The depth stream as a D455 records it unregistered (the depth optical frame, the left imager, intrinsics
     ``k``): the left imager's view, measured where the right imager sees the point too, with the disparity noise
     (no dark or glossy holes: those are modelled on the color image)."""
-    left = pose_map_link.compose(link_to(DEPTH_OFFSET))
-    right = pose_map_link.compose(link_to(DEPTH_OFFSET + np.array([0.0, -BASELINE, 0.0])))
+    left, right = stereo_imagers(pose_map_link)
     hits = caster.view(k, left)
     return noisy_depth(hits.depth, caster.seen_from(hits, right.translation, k, right), noise, rng)
 

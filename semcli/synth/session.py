@@ -48,7 +48,7 @@ class SessionSpec:
     depth_stream: str = "aligned"
     """"aligned" (registered to color, as the RealSense ROS wrapper's aligned_depth_to_color) or "raw" (the left
     imager's own view on the depth topic, with its camera info; the map registers it). Raw depth has the disparity
-noise but not the dark / glossy holes, which are drawn on the color image."""
+    noise but not the dark / glossy holes, which are drawn on the color image."""
     depth_noise: DepthNoise = field(default_factory=DepthNoise)
     imu_noise: ImuNoise = field(default_factory=ImuNoise)
     pose_error: PoseError = field(default_factory=PoseError)
