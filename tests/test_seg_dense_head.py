@@ -28,7 +28,13 @@ from semcli.segmentation.predictor import Predictor, class_image, painted_labels
 from semcli.segmentation.preprocess import to_tensor
 from semcli.segmentation.semantic import ground_truth_class_image
 from semcli.segmentation.semantic_head import class_targets, dense_class_image
-from semcli.segmentation.trainer import TrainConfig, Trainer, with_painted_classes, with_semantic_head
+from semcli.segmentation.trainer import (
+    TrainConfig,
+    Trainer,
+    model_from_checkpoint,
+    with_painted_classes,
+    with_semantic_head,
+)
 from semcli.segmentation.yolact import build_model
 
 CLASSES = list(SEGMENTATION_CLASSES)
@@ -237,6 +243,28 @@ def test_the_train_command_reports_the_trained_share(joint: Path, tmp_path: Path
     result = CliRunner().invoke(app, [*args, "--semantic-convs", "1", "--trainable", "semantic"])
     assert result.exit_code == 0, result.output
     assert " M trained)" in result.output
+
+
+def test_semantic_channels_give_a_fresh_head_of_that_width_on_the_checkpoints_other_weights(
+    tiny_yaml: Path, tmp_path: Path
+) -> None:
+    """--semantic-channels: the dense head's convs get that many channels (a fresh head), every other weight stays
+    the checkpoint's; the checkpoint's own width keeps its head as saved; a width below 8 is refused."""
+    torch.manual_seed(2)
+    cfg = with_semantic_head(load_model_config(tiny_yaml), 2)
+    saved = build_model(cfg, len(CLASSES)).state_dict()
+    save_checkpoint(tmp_path / "head.pt", {"model": saved, "model_config": cfg.model_dump(), "classes": CLASSES})
+    model, wide = model_from_checkpoint(tmp_path / "head.pt", CLASSES, semantic_channels=24)
+    convs = [m for m in model.semantic.body.modules() if isinstance(m, torch.nn.Conv2d)]
+    assert wide.semantic_head.channels == 24 and [c.out_channels for c in convs] == [24, 24]
+    assert model.semantic.classify.in_channels == 24
+    for name, tensor in model.state_dict().items():
+        if not name.startswith("semantic."):
+            assert torch.equal(tensor, saved[name]), name
+    same, kept = model_from_checkpoint(tmp_path / "head.pt", CLASSES, semantic_channels=cfg.semantic_head.channels)
+    assert kept == cfg and all(torch.equal(t, saved[k]) for k, t in same.state_dict().items())
+    with pytest.raises(InputError, match="--semantic-channels"):
+        with_semantic_head(cfg, None, channels=4)
 
 
 def test_trainable_semantic_needs_a_trained_model_and_a_dense_head(tiny_yaml: Path, tmp_path: Path) -> None:

@@ -34,6 +34,13 @@ SEMANTIC_CONVS = typer.Option(
     min=0,
     help="Replace the semantic head: 0 YOLACT's auxiliary conv, N a dense head of N convs whose labels build-map uses.",
 )
+SEMANTIC_CHANNELS = typer.Option(
+    None,
+    "--semantic-channels",
+    min=8,
+    help="Channels of the dense semantic head's convs (default: the checkpoint's or model config's, 64); other than "
+    "the checkpoint's, a fresh semantic head.",
+)
 DEPTH_INPUTS = typer.Option(
     None,
     "--depth-inputs/--no-depth-inputs",
@@ -151,6 +158,7 @@ def train_command(
     warmup_iters: int = WARMUP,
     input_size: int = SIZE,
     semantic_convs: int = SEMANTIC_CONVS,
+    semantic_channels: int = SEMANTIC_CHANNELS,
     depth_inputs: bool = DEPTH_INPUTS,
     paint_classes: str = PAINT_CLASSES,
     trainable: str = TRAINABLE,

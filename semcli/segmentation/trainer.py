@@ -76,6 +76,9 @@ class TrainConfig(BaseModel):
     semantic_convs: int | None = Field(None, ge=0)
     """The model's semantic head: 0 YOLACT's auxiliary conv, n > 0 a dense head of n convs; a count other than the
     checkpoint's replaces its head with a fresh one."""
+    semantic_channels: int | None = Field(None, ge=8)
+    """Channels of the dense head's convs; other than the checkpoint's, a fresh head. None: the checkpoint's or
+    model config's (64)."""
     paint_classes: list[str] | None = None
     """The classes whose instance masks the class image paints over the dense head's labels (the model config's
     ``semantic_head.instance_classes``; [] none). None: the checkpoint's or model config's."""
@@ -256,16 +259,19 @@ def resolve_classes(config: TrainConfig) -> list[str]:
     return category_names(load_coco(split_files(config.data, config.train_split).annotations))
 
 
-def with_semantic_head(cfg: ModelConfig, convs: int | None, depth_inputs: bool | None = None) -> ModelConfig:
-    """The model config with its semantic head's conv count and depth inputs replaced (None: unchanged); InputError
-    naming the options when the result is not a valid head (depth inputs without a dense head)."""
-    update = {k: v for k, v in (("convs", convs), ("depth_inputs", depth_inputs)) if v is not None}
+def with_semantic_head(
+    cfg: ModelConfig, convs: int | None, depth_inputs: bool | None = None, channels: int | None = None
+) -> ModelConfig:
+    """The model config with its semantic head's conv count, depth inputs and channels replaced (None: unchanged);
+    InputError naming the options when the result is not a valid head (depth inputs without a dense head)."""
+    given = (("convs", convs), ("depth_inputs", depth_inputs), ("channels", channels))
+    update = {k: v for k, v in given if v is not None}
     if all(getattr(cfg.semantic_head, k) == v for k, v in update.items()):
         return cfg
     try:
         head = SemanticHeadConfig.model_validate({**cfg.semantic_head.model_dump(), **update})
     except ValidationError as exc:
-        raise InputError(f"--semantic-convs / --depth-inputs: {exc.errors()[0]['msg']}") from exc
+        raise InputError(f"--semantic-convs / --semantic-channels / --depth-inputs: {exc.errors()[0]['msg']}") from exc
     return cfg.model_copy(update={"semantic_head": head})
 
 
@@ -295,12 +301,13 @@ def model_from_checkpoint(
     *,
     frozen: bool = False,
     depth_inputs: bool | None = None,
+    semantic_channels: int | None = None,
 ) -> tuple[Yolact, ModelConfig]:
     """A model with a checkpoint's weights, its class-specific rows remapped onto classes (finetuning); with a
-    ``semantic_convs`` or ``depth_inputs`` other than the checkpoint's, a fresh semantic head of that shape and
-    every other weight from the checkpoint (InputError when the checkpoint lacks any of them). ``frozen`` (all but
-    the semantic head stays as loaded): remapped rows would stay random, so the classes must be the checkpoint's
-    (else InputError)."""
+    ``semantic_convs``, ``depth_inputs`` or ``semantic_channels`` other than the checkpoint's, a fresh semantic head
+    of that shape and every other weight from the checkpoint (InputError when the checkpoint lacks any of them).
+    ``frozen`` (all but the semantic head stays as loaded): remapped rows would stay random, so the classes must be
+    the checkpoint's (else InputError)."""
     state = load_checkpoint(path)
     if frozen and list(state["classes"]) != classes:
         raise InputError(
@@ -308,7 +315,7 @@ def model_from_checkpoint(
             f"({', '.join(classes)})"
         )
     saved = model_config_from_dict(state["model_config"], str(path))
-    cfg = with_semantic_head(saved, semantic_convs, depth_inputs)
+    cfg = with_semantic_head(saved, semantic_convs, depth_inputs, semantic_channels)
     model = build_model(cfg, len(state["classes"]))
     if cfg is saved:
         model.load_state_dict(state["model"])
@@ -357,10 +364,14 @@ class Trainer:
                 config.semantic_convs,
                 frozen=config.trainable == "semantic",
                 depth_inputs=config.depth_inputs,
+                semantic_channels=config.semantic_channels,
             )
         else:
             self.model_cfg = with_semantic_head(
-                load_model_config(config.model_name), config.semantic_convs, config.depth_inputs
+                load_model_config(config.model_name),
+                config.semantic_convs,
+                config.depth_inputs,
+                config.semantic_channels,
             )
             model = build_model(self.model_cfg, len(self.classes))
         if config.trainable == "semantic":
