@@ -143,6 +143,13 @@ def test_stereo_shadow_next_to_an_occluder_is_invalid() -> None:
     assert np.any(on_wall & blocked)
     assert np.all(cap.depth[row][on_wall & blocked] == 0)
     assert np.all(cap.depth[row][on_wall & ~blocked] > 0)
+    color_only = capture(
+        Raycaster(scene.static), scene, RigidTransform.identity(), K, DepthNoise(), 0, np.random.default_rng(0),
+        aligned_depth=False,
+    )  # fmt: skip
+    assert color_only.depth is None  # a raw-depth session's frames: no aligned depth made, the same color and labels
+    np.testing.assert_array_equal(color_only.color, cap.color)
+    np.testing.assert_array_equal(color_only.class_image, cap.class_image)
 
 
 def test_walkers_move_at_their_speed_and_the_rest_stays_put(scene: Scene) -> None:

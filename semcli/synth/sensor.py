@@ -19,8 +19,9 @@ class Capture:
     """Images aligned to the color camera and its pose T_map_color."""
 
     color: np.ndarray
-    depth: np.ndarray
-    """(H, W) float32 measured depth (m), 0 where the D455 has none."""
+    depth: np.ndarray | None
+    """(H, W) float32 measured depth (m), 0 where the D455 has none; None when not asked for (a session that
+    records the raw depth stream renders it with raw_depth)."""
     exact_depth: np.ndarray
     """(H, W) float32 noise-free depth (m), 0 where no surface was hit."""
     class_image: np.ndarray
@@ -56,9 +57,13 @@ def capture(
     noise: DepthNoise,
     texture_seed: int,
     rng: np.random.Generator,
+    aligned_depth: bool = True,
 ) -> Capture:
-    """Render the color view, then mask depth where either imager of the stereo pair cannot see the point."""
+    """Render the color view, then (``aligned_depth``) its measured depth: masked where either imager of the stereo
+    pair cannot see the point, holes, disparity noise."""
     color, hits, pose_color = color_view(caster, scene, pose_map_link, k, texture_seed, rng)
+    if not aligned_depth:
+        return Capture(color, None, hits.depth, hits.class_image, hits.instance_image, pose_color)
     measurable = np.ones_like(hits.depth, dtype=bool)
     for imager in stereo_imagers(pose_map_link):
         measurable &= caster.seen_from(hits, imager.translation, k, imager)

@@ -134,7 +134,8 @@ def render_session(
             written = upto
             pose_link: RigidTransform = pose_at(t)
             caster = static_caster or Raycaster(scene.mesh_at(t))
-            cap = capture(caster, scene, pose_link, k, spec.depth_noise, texture_seed, noise_rng)
+            raw = spec.depth_stream == "raw"
+            cap = capture(caster, scene, pose_link, k, spec.depth_noise, texture_seed, noise_rng, aligned_depth=not raw)
             published = pose_link if errors is None else perturbed(pose_link, errors[i])
             w.write_tf(ns, topics.MAP_FRAME, topics.BASE_FRAME, published)
             w.write_camera_info(topics.COLOR_INFO, ns, topics.COLOR_OPTICAL_FRAME, k)
@@ -142,7 +143,7 @@ def render_session(
                 w.write_color_compressed(ns, encode_jpeg(cap.color, spec.jpeg_quality), "jpeg")
             else:
                 w.write_color(ns, cap.color)
-            if spec.depth_stream == "raw":
+            if cap.depth is None:
                 w.write_camera_info(topics.DEPTH_INFO, ns, topics.DEPTH_OPTICAL_FRAME, k)
                 w.write_depth(
                     ns, depth_millimetres(raw_depth(caster, pose_link, k, spec.depth_noise, noise_rng)), aligned=False
