@@ -95,9 +95,7 @@ def cloud_kernel(
             z = depth[v, u]
             x = ray_x[u] * z
             y = ray_y[v] * z
-            xc = rotation[0, 0] * x + rotation[0, 1] * y + rotation[0, 2] * z + translation[0]
-            yc = rotation[1, 0] * x + rotation[1, 1] * y + rotation[1, 2] * z + translation[1]
-            zc = rotation[2, 0] * x + rotation[2, 1] * y + rotation[2, 2] * z + translation[2]
+            xc, yc, zc = _moved(x, y, z, rotation, translation)
             if zc <= 0.0:
                 continue
             fu, fv = _project(fxc, fyc, cxc, cyc, xc, yc, zc)
@@ -157,13 +155,20 @@ def _moved_pixel(
 ) -> tuple[float, float, float]:
     """Depth-image point (u, v) at depth z back-projected with ``kd``, moved into the color frame and projected
     with ``kc``: its color pixel coordinates and color-frame depth (the coordinates are meaningless when z <= 0)."""
-    x = (u - kd[2]) / kd[0] * z
-    y = (v - kd[3]) / kd[1] * z
-    xc = rotation[0, 0] * x + rotation[0, 1] * y + rotation[0, 2] * z + translation[0]
-    yc = rotation[1, 0] * x + rotation[1, 1] * y + rotation[1, 2] * z + translation[1]
-    zc = rotation[2, 0] * x + rotation[2, 1] * y + rotation[2, 2] * z + translation[2]
+    xc, yc, zc = _moved((u - kd[2]) / kd[0] * z, (v - kd[3]) / kd[1] * z, z, rotation, translation)
     uc, vc = _project(kc[0], kc[1], kc[2], kc[3], xc, yc, zc)
     return uc, vc, zc
+
+
+@njit(inline="always", **_JIT)
+def _moved(x: float, y: float, z: float, rotation: np.ndarray, translation: np.ndarray) -> tuple[float, float, float]:
+    """The point (x, y, z) moved by (rotation, translation): the depth-to-color extrinsics of the unaligned cloud
+    and of the registration."""
+    return (
+        rotation[0, 0] * x + rotation[0, 1] * y + rotation[0, 2] * z + translation[0],
+        rotation[1, 0] * x + rotation[1, 1] * y + rotation[1, 2] * z + translation[1],
+        rotation[2, 0] * x + rotation[2, 1] * y + rotation[2, 2] * z + translation[2],
+    )
 
 
 @njit(inline="always", **_JIT)
