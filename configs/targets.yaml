@@ -42,19 +42,20 @@ noisy_session:                    # mapped with --set fusion.registration=true (
   within_2sigma_min: 0.80         # every seed: no session badly overconfident (before the refit: 11% on seed 5)
 
 # The shipped segmenter (issue 8), checked by tests/test_segmenter_regression.py. Issue 8's targets met (README,
-# "Segmentation"; the depth-aware head since the thirteenth session, on a 16-epoch schedule since the fourteenth):
-# `make demo` semantic cell accuracy >= 90% (95.3%), ground IoU >= 90% (94.9%) and stairs IoU >= 85% (96.0%; the
+# "Segmentation"; the depth-aware head since the thirteenth session, on a 16-epoch schedule since the fourteenth,
+# 128 channels wide since the fifteenth):
+# `make demo` semantic cell accuracy >= 90% (95.3%), ground IoU >= 90% (94.9%) and stairs IoU >= 85% (95.9%; the
 # RGB head before it 94.4 / 93.9 / 90.8%, and a
 # replay of that one's training on another machine 74.8% stairs IoU: sample_data/README.md), the seed-11 session
-# >= 85% (94.7%). Not met: person/door >= 50% (with the recorded labels the map's person IoU is 40.9%: the bar is
-# beyond the fusion, not only the segmenter); the test split's mask mAP >= 35% (8.5%), AP50 >= 65% (17.1%),
-# per-pixel semantic accuracy >= 92% (90.1%; sample_data/README.md records where the training runs stand). The
+# >= 85% (94.7%). Not met: person/door >= 50% (18.8 / 0%; with the recorded labels the map's person IoU is 40.9%:
+# the bar is beyond the fusion, not only the segmenter); the test split's mask mAP >= 35% (8.5%), AP50 >= 65%
+# (17.1%), per-pixel semantic accuracy >= 92% (90.9%; sample_data/README.md records where the training runs stand). The
 # bars below are not the measured figures minus a margin: each says what a map user relies on, against references
 # that do not come from the model:
 # - unseen_scenes: `semcli synth --dataset D --seed 7 --split 0,0,60` (wide domain, scenes never in training,
 #   which used seed 2), `semcli eval --model sample_data/segmenter.pt --data D --split test`. Labelling every
 #   pixel ground scores pixel accuracy 0.485 and ground IoU 0.485 there (README, "Segmentation", gives the
-#   command): the bars ask a clear margin over that (pixel accuracy 0.65; measured 0.925, the RGB head 0.807).
+#   command): the bars ask a clear margin over that (pixel accuracy 0.65; measured 0.937, the RGB head 0.807).
 #   Mask/box mAP bars only say "detects instances at all" (an untrained model scores 0); stairs IoU >= 0.2 says
 #   "labels a good part of the stairs" (a floor finder, as every model before the fifth session's, scores 0).
 # - demo_map: `semcli build-map` on the sample session (make demo), scored against its ground-truth class grid.
@@ -69,11 +70,11 @@ noisy_session:                    # mapped with --set fusion.registration=true (
 #   IoU >= 0.25: issue 8 began with a staircase painted obstacle, IoU 0.5%) and beat what labelling every observed
 #   cell ground scores on that same map (82.5-85.5% here), the reference that needs no model. The RGB-only head of
 #   the twelfth session failed both on seeds 13 and 15 (stairs IoU 26.2 / 0.1%, cell accuracy 79.3 / 80.5% against
-#   83.1 / 84.7%); the depth-aware head scores stairs IoU 95-96%, cell accuracy 93.7-95.2% (16-epoch schedule,
-#   fourteenth session).
+#   83.1 / 84.7%); the depth-aware head scores stairs IoU 94-96%, cell accuracy 93.4-95.2% (fifteenth session's
+#   128-channel head).
 #   raw_depth_sessions: the same bars for seed 15 rendered with `--depth-stream raw` (depth from the left imager, not
 #   registered to color): before the map registered such depth, the head ran without it there and scored stairs
-#   IoU 0.6%, cell accuracy 73.5% against 84.7% all-ground; registered (fourteenth session) 95.6%, 94.7%.
+#   IoU 0.2%, cell accuracy 79.0% against 84.7% all-ground; registered (fourteenth session) 94.6%, 94.5%.
 segmenter:
   checkpoint: sample_data/segmenter.pt
   unseen_sessions:

@@ -48,19 +48,20 @@ done
 # Thirteenth session: the same run with the head also reading each image's depth (--depth-inputs), and with no
 # instance masks painted over its labels (--paint-classes ""): the instance model's person masks covered plain
 # staircases. Fourteenth session: the same step on a 16-epoch cosine (validation still rose at the 10-epoch run's
-# end). Its best validation epoch (pixel accuracy of the class image) is the shipped model:
-#   cp runs/semantic_depth16/export.pt sample_data/segmenter.pt
+# end). Fifteenth session: the head's convs 128 channels wide instead of 64 (--semantic-channels 128; validation
+# 92.95 against 92.30%). Its best validation epoch (pixel accuracy of the class image) is the shipped model:
+#   cp runs/semantic_wide128/export.pt sample_data/segmenter.pt
 if ! rendered runs/basic1000 test; then
   "$SEMCLI" synth --dataset runs/basic1000 --domain basic --seed 3 --split 800,100,100
 fi
 if ! rendered runs/basic800b train; then
   "$SEMCLI" synth --dataset runs/basic800b --domain basic --seed 4 --split 800,0,0
 fi
-SEM=runs/semantic_depth16 SEM_EPOCHS=16
+SEM=runs/semantic_wide128 SEM_EPOCHS=16 SEM_CHANNELS=128
 if [ "$(RUN=$SEM done_epochs)" -lt "$SEM_EPOCHS" ]; then
   if [ ! -f "$SEM/last.pt" ]; then
     "$SEMCLI" train --data runs/wide3500 --add-data runs/basic1000 --add-data runs/basic800b --out "$SEM" --no-augment \
-      --from "$RUN/best.pt" --semantic-convs 3 --depth-inputs --paint-classes "" --trainable semantic --epochs "$SEM_EPOCHS" --batch-size 16 --optimizer adamw --lr 0.002 \
+      --from "$RUN/best.pt" --semantic-convs 3 --semantic-channels "$SEM_CHANNELS" --depth-inputs --paint-classes "" --trainable semantic --epochs "$SEM_EPOCHS" --batch-size 16 --optimizer adamw --lr 0.002 \
       --warmup-iters 100 --threads 2
   else
     "$SEMCLI" train --data runs/wide3500 --out "$SEM" --resume
