@@ -74,7 +74,8 @@ noisy_session:                    # mapped with --set fusion.registration=true (
 #   128-channel head).
 #   raw_depth_sessions: the same bars for seed 15 rendered with `--depth-stream raw` (depth from the left imager, not
 #   registered to color): before the map registered such depth, the head ran without it there and scored stairs
-#   IoU 0.2%, cell accuracy 79.0% against 84.7% all-ground; registered (fourteenth session) 94.6%, 94.5%.
+#   IoU 0.2%, cell accuracy 79.0% against 84.7% all-ground; registered (since the fourteenth session) 94.6%, 94.5%
+#   (the fifteenth session's head).
 segmenter:
   checkpoint: sample_data/segmenter.pt
   unseen_sessions:

@@ -263,8 +263,27 @@ def test_semantic_channels_give_a_fresh_head_of_that_width_on_the_checkpoints_ot
             assert torch.equal(tensor, saved[name]), name
     same, kept = model_from_checkpoint(tmp_path / "head.pt", CLASSES, semantic_channels=cfg.semantic_head.channels)
     assert kept == cfg and all(torch.equal(t, saved[k]) for k, t in same.state_dict().items())
-    with pytest.raises(InputError, match="--semantic-channels"):
+    with pytest.raises(InputError, match=r"^--semantic-channels: Input should be greater than or equal to 8"):
         with_semantic_head(cfg, None, channels=4)
+    with pytest.raises(InputError, match=r"^--semantic-channels sets the width of a dense semantic head"):
+        with_semantic_head(load_model_config(tiny_yaml), None, channels=24)  # its head is YOLACT's auxiliary conv
+
+
+def test_the_train_command_threads_semantic_channels_to_the_head(joint: Path, tmp_path: Path) -> None:
+    """`semcli train --semantic-channels W --dry-run` from a checkpoint counts a head of that width: the printed
+    parameter counts of W = 8 and 256 differ by the two heads' difference, counted from the layers built here."""
+    run = joint / "run" / "best.pt"
+    args = ["train", "--data", str(joint / "data"), "--from", str(run), "--semantic-convs", "2", "--dry-run"]
+    printed, built = {}, {}
+    cfg = with_semantic_head(model_from_checkpoint(run, CLASSES)[1], 2)
+    for width in (8, 256):
+        result = CliRunner().invoke(app, [*args, "--semantic-channels", str(width), "--out", str(tmp_path / "r")])
+        assert result.exit_code == 0, result.output
+        printed[width] = float(result.output.split(" M parameters")[0].split()[-1])
+        head = build_model(with_semantic_head(cfg, None, channels=width), len(CLASSES)).semantic
+        built[width] = sum(p.numel() for p in head.parameters()) / 1e6
+    assert built[256] - built[8] > 0.5  # the difference dwarfs the printed counts' rounding
+    assert printed[256] - printed[8] == pytest.approx(built[256] - built[8], abs=0.011)
 
 
 def test_trainable_semantic_needs_a_trained_model_and_a_dense_head(tiny_yaml: Path, tmp_path: Path) -> None:

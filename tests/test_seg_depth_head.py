@@ -183,7 +183,7 @@ def test_depth_inputs_need_a_dense_head_and_no_augmentation_and_depth_in_every_s
     base = load_model_config("yolact_res2net_lite").model_dump()
     with pytest.raises(InputError, match=r"semantic_head': .*depth_inputs feed a dense semantic head"):
         model_config_from_dict({**base, "semantic_head": {"convs": 0, "depth_inputs": True}}, "x.yaml")
-    with pytest.raises(InputError, match=r"--semantic-convs / --depth-inputs: .*dense semantic head"):
+    with pytest.raises(InputError, match=r"^--semantic-convs / --depth-inputs: .*dense semantic head"):
         with_semantic_head(load_model_config("yolact_res2net_lite"), 0, True)
     _write_depth_split(tmp_path / "data", 2, seed=1)
     tiny = write_tiny_model_config(tmp_path / "tiny.yaml")

@@ -263,7 +263,8 @@ def with_semantic_head(
     cfg: ModelConfig, convs: int | None, depth_inputs: bool | None = None, channels: int | None = None
 ) -> ModelConfig:
     """The model config with its semantic head's conv count, depth inputs and channels replaced (None: unchanged);
-    InputError naming the options when the result is not a valid head (depth inputs without a dense head)."""
+    InputError naming the options when the result is not a valid head (depth inputs or channels without a dense
+    head: YOLACT's auxiliary conv has no width to set)."""
     given = (("convs", convs), ("depth_inputs", depth_inputs), ("channels", channels))
     update = {k: v for k, v in given if v is not None}
     if all(getattr(cfg.semantic_head, k) == v for k, v in update.items()):
@@ -271,8 +272,16 @@ def with_semantic_head(
     try:
         head = SemanticHeadConfig.model_validate({**cfg.semantic_head.model_dump(), **update})
     except ValidationError as exc:
-        raise InputError(f"--semantic-convs / --semantic-channels / --depth-inputs: {exc.errors()[0]['msg']}") from exc
+        error = exc.errors()[0]
+        option = _HEAD_OPTIONS.get(str(error["loc"][0]) if error["loc"] else "", "--semantic-convs / --depth-inputs")
+        raise InputError(f"{option}: {error['msg']}") from exc
+    if channels is not None and not head.convs:
+        raise InputError("--semantic-channels sets the width of a dense semantic head: give --semantic-convs N (N > 0)")
     return cfg.model_copy(update={"semantic_head": head})
+
+
+_HEAD_OPTIONS = {"convs": "--semantic-convs", "channels": "--semantic-channels", "depth_inputs": "--depth-inputs"}
+"""The train command's option behind each SemanticHeadConfig field (with_semantic_head's messages)."""
 
 
 def with_painted_classes(cfg: ModelConfig, names: list[str], classes: list[str]) -> ModelConfig:
