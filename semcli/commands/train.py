@@ -8,6 +8,7 @@ import typer
 from pydantic import ValidationError
 
 from semcli.errors import InputError
+from semcli.segmentation.config import SemanticHeadConfig
 
 DATA = typer.Option(..., "--data", help="COCO-format data set: annotations/instances_{split}[2017].json + images.")
 ADD_DATA = typer.Option(
@@ -38,8 +39,8 @@ SEMANTIC_CHANNELS = typer.Option(
     None,
     "--semantic-channels",
     min=8,
-    help="Channels of the dense semantic head's convs (default: the checkpoint's or model config's, 64); other than "
-    "the checkpoint's, a fresh semantic head.",
+    help="Channels of the dense semantic head's convs (default: the checkpoint's or model config's, "
+    f"{SemanticHeadConfig().channels}); other than the checkpoint's, a fresh semantic head.",
 )
 DEPTH_INPUTS = typer.Option(
     None,

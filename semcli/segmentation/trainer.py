@@ -78,7 +78,7 @@ class TrainConfig(BaseModel):
     checkpoint's replaces its head with a fresh one."""
     semantic_channels: int | None = Field(None, ge=8)
     """Channels of the dense head's convs; other than the checkpoint's, a fresh head. None: the checkpoint's or
-    model config's (64)."""
+    model config's (SemanticHeadConfig.channels)."""
     paint_classes: list[str] | None = None
     """The classes whose instance masks the class image paints over the dense head's labels (the model config's
     ``semantic_head.instance_classes``; [] none). None: the checkpoint's or model config's."""

@@ -113,6 +113,7 @@ def render_session(
         },
     }
     static_caster = None if scene.walkers else Raycaster(scene.mesh_at(0.0))
+    aligned = spec.depth_stream != "raw"  # a raw stream is rendered from the depth camera, frame by frame
     with SessionWriter(path, metadata=metadata, atomic=True) as w:
         for child, offset in (
             (topics.COLOR_OPTICAL_FRAME, COLOR_OFFSET),
@@ -134,8 +135,7 @@ def render_session(
             written = upto
             pose_link: RigidTransform = pose_at(t)
             caster = static_caster or Raycaster(scene.mesh_at(t))
-            raw = spec.depth_stream == "raw"
-            cap = capture(caster, scene, pose_link, k, spec.depth_noise, texture_seed, noise_rng, aligned_depth=not raw)
+            cap = capture(caster, scene, pose_link, k, spec.depth_noise, texture_seed, noise_rng, aligned_depth=aligned)
             published = pose_link if errors is None else perturbed(pose_link, errors[i])
             w.write_tf(ns, topics.MAP_FRAME, topics.BASE_FRAME, published)
             w.write_camera_info(topics.COLOR_INFO, ns, topics.COLOR_OPTICAL_FRAME, k)
