@@ -22,8 +22,8 @@ demo: install
 	$(VENV)/bin/semcli build-map --out out/demo
 
 lint: install
-	$(VENV)/bin/ruff check semcli tests benchmarks
-	$(VENV)/bin/ruff format --check semcli tests benchmarks
+	$(VENV)/bin/ruff check semcli tests benchmarks sample_data
+	$(VENV)/bin/ruff format --check semcli tests benchmarks sample_data
 
 test: lint
 	$(PY) -m pytest -q

@@ -1,0 +1,152 @@
+"""Where the shipped segmenter's errors are: the analyses behind sample_data/README.md's last section.
+
+python sample_data/segmenter_errors.py test-split [--model M] [--data runs/wide3500]
+    pixel confusion of the class image on the test split (% of all pixels), the accuracy of a perfect head at the
+    dense head's output stride, and of averaging the head's logits over the image and its mirror image
+python sample_data/segmenter_errors.py sample-people [--model M] [--map X]
+    the sample session's floor cells labelled person (X: `semcli build-map --model M --out X`), how many lie in
+    the walking person's footprint, how far the false person pixels lie behind the nearest person pixel, and
+    the person pixel IoU when the depth guide takes each head sample's nearest surface instead of its centre
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import torch
+from scipy import ndimage
+from torch.nn import functional
+
+from semcli.classes import SEGMENTATION_CLASSES, SemanticClass
+from semcli.config import REPO_ROOT
+from semcli.pipeline.register import color_depth
+from semcli.segmentation import depth_guided
+from semcli.segmentation.data import CocoSegmentation
+from semcli.segmentation.predictor import Predictor
+from semcli.segmentation.preprocess import depth_tensor, to_tensor
+from semcli.segmentation.semantic import ground_truth_class_image
+from semcli.segmentation.semantic_head import dense_class_image
+from semcli.session.frames import Source
+from semcli.synth.scene import body_mesh, make_scene
+from semcli.synth.session import session_rngs
+
+SAMPLE = REPO_ROOT / "sample_data" / "session.mcap"
+MODEL = REPO_ROOT / "sample_data" / "segmenter.pt"
+NAMES = ("background", "ground", "stairs", "person", "door")
+
+
+def _confusion(truth: np.ndarray, predicted: np.ndarray, n: int) -> np.ndarray:
+    return np.bincount(truth.ravel().astype(np.int64) * n + predicted.ravel(), minlength=n * n).reshape(n, n)
+
+
+def _iou(m: np.ndarray) -> np.ndarray:
+    return np.diag(m) / np.maximum(m.sum(0) + m.sum(1) - np.diag(m), 1)
+
+
+@torch.no_grad()
+def test_split(model: Path, data: Path) -> None:
+    predictor = Predictor.from_checkpoint(model)
+    net, n = predictor.model, len(predictor.classes) + 1
+    ds = CocoSegmentation(data, "test", predictor.classes, predictor.cfg.input_size, depth=True)
+    plain, flipped, oracle = (np.zeros((n, n), np.int64) for _ in range(3))
+    for i in range(len(ds)):
+        image, target, meta = ds[i]
+        x, d = image[None], target["depth"][None]
+        logits = net(x, d)["segm"][0]
+        mirrored = net(x.flip(-1), d.flip(-1))["segm"][0].flip(-1)
+        truth = ground_truth_class_image(ds.coco, meta["image_id"], ds.labels)
+        size = truth.shape
+        plain += _confusion(truth, dense_class_image(logits, size), n)
+        flipped += _confusion(truth, dense_class_image((logits.softmax(0) + mirrored.softmax(0)).log(), size), n)
+        one_hot = torch.from_numpy(np.eye(n, dtype=np.float32)[truth].transpose(2, 0, 1))[None]
+        grid = functional.adaptive_avg_pool2d(one_hot, logits.shape[-2:])  # class shares: a perfect head at its stride
+        oracle += _confusion(truth, dense_class_image(grid[0], size), n)
+    print("confusion, % of all pixels (rows: truth; columns: predicted;", ", ".join(NAMES[:n]) + ")")
+    print(np.array2string(100 * plain / plain.sum(), precision=2, suppress_small=True))
+    for name, m in (("class image", plain), ("flip-averaged", flipped), ("perfect head at the stride", oracle)):
+        print(f"{name}: pixel accuracy {100 * np.trace(m) / m.sum():.2f}%, IoU", np.round(100 * _iou(m), 1))
+
+
+def _nearest_surface_labels(logits: torch.Tensor, depth: np.ndarray, sigma: float) -> np.ndarray:
+    """The depth-guided class image with each head sample's depth the nearest known surface of its footprint."""
+    hwc = np.ascontiguousarray(logits.float().permute(1, 2, 0).numpy())
+    (h, w), (rows, cols) = hwc.shape[:2], depth.shape
+    z = np.where(depth > 0, depth, np.inf)
+    r = np.round(np.arange(h) * rows / h).astype(int)
+    c = np.round(np.arange(w) * cols / w).astype(int)
+    nearest = np.minimum.reduceat(np.minimum.reduceat(z, r, axis=0), c, axis=1)
+    samples = np.ascontiguousarray(np.where(np.isfinite(nearest), nearest, 0.0), np.float32)
+    out = np.empty(depth.shape, np.uint8)
+    depth_guided.guided_labels(
+        hwc, np.ascontiguousarray(hwc.argmax(axis=2)), np.ascontiguousarray(depth, np.float32), samples, sigma,
+        *depth_guided._taps(rows, h), *depth_guided._taps(cols, w), out,
+    )  # fmt: skip
+    return out
+
+
+@torch.no_grad()
+def sample_people(model: Path, map_dir: Path | None) -> None:
+    person, ground = int(SemanticClass.PERSON), int(SemanticClass.GROUND)
+    if map_dir is not None:
+        layers = np.load(map_dir / "map.npz")
+        truth, classes, res = layers["ground_truth_classes"], layers["classes"], float(layers["resolution"])
+        ox, oy = (float(v) for v in layers["origin_xy"])
+        scene = make_scene(session_rngs(0)[0], "stairs")  # the sample session: `semcli synth --seed 0`
+        walked = np.zeros(truth.shape, bool)
+        for t in np.arange(60) / 10:  # its 60 frames at 10 fps
+            for walker in scene.walkers:
+                v = body_mesh(walker, t).vertices
+                cols, rows = ((v[:, 0] - ox) / res).astype(int), ((v[:, 1] - oy) / res).astype(int)
+                walked[max(rows.min(), 0) : rows.max() + 1, max(cols.min(), 0) : cols.max() + 1] = True
+        false = (classes == person) & (truth == ground)
+        inside = (false & walked).sum()
+        print(f"floor cells labelled person: {false.sum()}, inside the walking person's footprint: {inside}")
+    predictor = Predictor.from_checkpoint(model)
+    size = predictor.cfg.input_size
+    assert tuple(predictor.classes) == SEGMENTATION_CLASSES  # its ids (index + 1) are then the SemanticClass ids
+    behind: dict[str, list[np.ndarray]] = {"true": [], "false": []}
+    m_centre, m_nearest = np.zeros((6, 6), np.int64), np.zeros((6, 6), np.int64)
+    for frame in Source(SAMPLE).frames():
+        truth_px = np.minimum(frame.ground_truth.class_image, 5)
+        depth = color_depth(frame)
+        labels = predictor.class_image(frame.color, depth, 0.05)  # as build-map's model segmenter, guide 0.05
+        m_centre += _confusion(truth_px, labels, 6)
+        logits = predictor.model(to_tensor(frame.color, size), depth_tensor(depth, size))["segm"][0]
+        m_nearest += _confusion(truth_px, _nearest_surface_labels(logits, depth, 0.05), 6)
+        is_person = labels == person
+        nearest = ndimage.minimum_filter(np.where(is_person & (depth > 0), depth, np.inf), size=15)
+        rel = np.where((depth > 0) & np.isfinite(nearest), depth / nearest - 1.0, np.nan)
+        behind["true"].append(rel[is_person & (truth_px == person)])
+        behind["false"].append(rel[is_person & (truth_px != person)])
+    for kind, values in behind.items():
+        v = np.concatenate(values)
+        v = v[np.isfinite(v)]
+        shares = ", ".join(f"{100 * np.mean(v > t):.1f}% over {t:.0%}" for t in (0.1, 0.2, 0.3, 0.5))
+        print(
+            f"{kind} person pixels with depth ({v.size}): farther than the nearest person pixel within 7 px: {shares}"
+        )
+    print(f"person pixel IoU, depth guide with sample centres {100 * _iou(m_centre)[person]:.1f}%, "
+          f"with their footprints' nearest surface {100 * _iou(m_nearest)[person]:.1f}%")  # fmt: skip
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="analysis", required=True)
+    split = sub.add_parser("test-split")
+    split.add_argument("--model", type=Path, default=MODEL)
+    split.add_argument("--data", type=Path, default=REPO_ROOT / "runs" / "wide3500")
+    people = sub.add_parser("sample-people")
+    people.add_argument("--model", type=Path, default=MODEL)
+    people.add_argument("--map", type=Path, default=None)
+    args = parser.parse_args()
+    torch.set_num_threads(2)
+    if args.analysis == "test-split":
+        test_split(args.model, args.data)
+    else:
+        sample_people(args.model, args.map)
+
+
+if __name__ == "__main__":
+    main()
