@@ -112,6 +112,12 @@ class RigidTransform:
         rt = self.rotation.T
         return RigidTransform(rt, -rt @ self.translation)
 
+    @property
+    def up(self) -> np.ndarray:
+        """The parent frame's +z (against gravity in a gravity-aligned map) in the child frame: the rotation's third
+        row, e.g. which way is up in a camera's optical frame given T_map_camera."""
+        return np.asarray(self.rotation, float)[2].copy()
+
 
 def quaternion_from_matrix(r: np.ndarray) -> np.ndarray:
     """Unit quaternion (x, y, z, w) of a rotation matrix, w ≥ 0 (ROS's order)."""

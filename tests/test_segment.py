@@ -56,8 +56,16 @@ def test_model_segmenter_maps_checkpoint_classes_by_name(tmp_path: Path, monkeyp
             calls["args"] = (path, score_threshold)
             return cls()
 
-        def class_image(self, rgb: np.ndarray, depth: np.ndarray | None, depth_guide: float) -> np.ndarray:
+        def class_image(
+            self,
+            rgb: np.ndarray,
+            depth: np.ndarray | None,
+            depth_guide: float,
+            up: np.ndarray | None,
+            pinhole: np.ndarray,
+        ) -> np.ndarray:
             calls["guide"] = (depth, depth_guide)
+            calls["gravity"] = (up, pinhole)
             return np.array([[0, 1, 2], [3, 1, 0]], np.uint8)
 
     module = types.ModuleType("semcli.segmentation.predictor")
@@ -81,3 +89,8 @@ def test_model_segmenter_maps_checkpoint_classes_by_name(tmp_path: Path, monkeyp
     FakePredictor.cfg = types.SimpleNamespace(semantic_head=types.SimpleNamespace(depth_inputs=True))
     make_segmenter("model", ckpt, 0.45, depth_guide=0.0)(frame)  # a depth-aware head reads it without the guide
     np.testing.assert_array_equal(calls["guide"][0], [[0.0, 1.0, 1.0], [0.0, 1.0, 1.0]])
+    assert calls["gravity"][0] is None  # no pose: no up vector
+    pitched = RigidTransform(np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]), np.zeros(3))
+    plain(frame, pitched)  # the optical axis along the map's +y, the image's y axis down: up is -y in the camera
+    np.testing.assert_array_equal(calls["gravity"][0], [0.0, -1.0, 0.0])
+    np.testing.assert_array_equal(calls["gravity"][1], [1.0, 1.0, 1.0, 0.5])

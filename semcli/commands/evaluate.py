@@ -55,8 +55,8 @@ def command(
     console = wide_console()
     split = split or default_eval_split(data)
     predictor = Predictor.from_checkpoint(model, device=device)
-    depth = predictor.cfg.semantic_head.depth_inputs
-    dataset = CocoSegmentation(data, split, predictor.classes, predictor.cfg.input_size, depth=depth)
+    depth, gravity = predictor.cfg.semantic_head.depth_inputs, predictor.cfg.semantic_head.gravity_inputs
+    dataset = CocoSegmentation(data, split, predictor.classes, predictor.cfg.input_size, depth=depth, gravity=gravity)
     metrics, inference = evaluate(
         predictor.model, dataset, score_threshold=score_threshold, warmup=warmup, device=device
     )
@@ -65,6 +65,12 @@ def command(
             "eval-no-depth",
             f"{data}: no depth beside the {split} images ({depth_folder(dataset.files.images)}); the model's "
             "depth-aware head was scored without it (its RGB-only labels)",
+        )
+    if gravity and not dataset.has_gravity:
+        warn(
+            "eval-no-gravity",
+            f"{dataset.files.annotations}: image records without an up vector and pinhole; the model's "
+            "gravity-aware head was scored without them where they are missing",
         )
     semantic = semantic_summary(inference, dataset.classes)
     out = out or model.parent / f"eval_{split}"

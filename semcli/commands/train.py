@@ -49,6 +49,13 @@ DEPTH_INPUTS = typer.Option(
     "other than the checkpoint's, a fresh semantic head.",
     show_default=False,
 )
+GRAVITY_INPUTS = typer.Option(
+    None,
+    "--gravity-inputs/--no-gravity-inputs",
+    help="With depth inputs, the head also reads which way is up (each image record's up vector and pinhole; "
+    "build-map gives it the frame's pose); other than the checkpoint's, a fresh semantic head.",
+    show_default=False,
+)
 PAINT_CLASSES = typer.Option(
     None,
     "--paint-classes",
@@ -108,7 +115,7 @@ def _run(values: dict, *, resume: bool, dry_run: bool, export: Path | None, stop
     from semcli.segmentation.checkpoint import export_weights
     from semcli.segmentation.complexity import count_macs, count_parameters
     from semcli.segmentation.evaluation import wide_console
-    from semcli.segmentation.trainer import TrainConfig, Trainer
+    from semcli.segmentation.trainer import TrainConfig, Trainer, leave_distributed
 
     console = wide_console()
     values = {k: v for k, v in values.items() if v is not None}
@@ -123,21 +130,24 @@ def _run(values: dict, *, resume: bool, dry_run: bool, export: Path | None, stop
     for root in config.extra_data:
         if not root.is_dir():
             raise InputError(f"--add-data {root}: not a folder")
-    trainer = Trainer(config, resume=resume, console=console)
-    size = trainer.model_cfg.input_size
-    params, flops = count_parameters(trainer.model, trainable_only=False), 2 * count_macs(trainer.model, size)
-    trained = count_parameters(trainer.model)
-    share = "" if trained == params else f" ({trained / 1e6:.2f} M trained)"
-    console.print(
-        f"model {trainer.model_cfg.name}: {params / 1e6:.2f} M parameters{share}, {flops / 1e9:.2f} GFLOPs at "
-        f"{size}x{size}, "
-        f"{len(trainer.classes)} classes, {len(trainer.train_set)} training images"
-    )
-    if dry_run:
-        trainer.check_data(decode=True)
-        return
-    trainer.fit(stop_after=stop_after)
-    console.print(f"checkpoints: {config.out / 'best.pt'} (best on validation), {config.out / 'last.pt'}")
+    try:
+        trainer = Trainer(config, resume=resume, console=console)
+        size = trainer.model_cfg.input_size
+        params, flops = count_parameters(trainer.model, trainable_only=False), 2 * count_macs(trainer.model, size)
+        trained = count_parameters(trainer.model)
+        share = "" if trained == params else f" ({trained / 1e6:.2f} M trained)"
+        console.print(
+            f"model {trainer.model_cfg.name}: {params / 1e6:.2f} M parameters{share}, {flops / 1e9:.2f} GFLOPs at "
+            f"{size}x{size}, "
+            f"{len(trainer.classes)} classes, {len(trainer.train_set)} training images"
+        )
+        if dry_run:
+            trainer.check_data(decode=True)
+            return
+        trainer.fit(stop_after=stop_after)
+        console.print(f"checkpoints: {config.out / 'best.pt'} (best on validation), {config.out / 'last.pt'}")
+    finally:
+        leave_distributed()
     if export is not None:
         slim = export_weights(config.out / "best.pt", export)
         console.print(f"exported epoch {slim['epoch']} weights to {export} ({export.stat().st_size / 1e6:.1f} MB)")
@@ -161,6 +171,7 @@ def train_command(
     semantic_convs: int = SEMANTIC_CONVS,
     semantic_channels: int = SEMANTIC_CHANNELS,
     depth_inputs: bool = DEPTH_INPUTS,
+    gravity_inputs: bool = GRAVITY_INPUTS,
     paint_classes: str = PAINT_CLASSES,
     trainable: str = TRAINABLE,
     class_balance: float = CLASS_BALANCE,
@@ -202,6 +213,7 @@ def finetune_command(
     warmup_iters: int = WARMUP,
     input_size: int = SIZE,
     depth_inputs: bool = DEPTH_INPUTS,
+    gravity_inputs: bool = GRAVITY_INPUTS,
     patience: int = PATIENCE,
     seed: int = SEED,
     device: str = DEVICE,

@@ -294,7 +294,7 @@ def run_pipeline(
             if emap is None:
                 emap = new_map(cfg.map, pose)
             t0 = clock()
-            class_image = segmenter(frame)
+            class_image = segmenter(frame, pose)
             t1 = clock()
             cloud = semantic_cloud(
                 frame,

@@ -10,13 +10,15 @@ import numpy as np
 from semcli.classes import SemanticClass
 from semcli.errors import InputError
 from semcli.frame import Frame
+from semcli.geometry import RigidTransform
 from semcli.pipeline.register import color_depth
 
 
 class Segmenter(Protocol):
-    """Maps a frame to an (H, W) uint8 image of semcli.classes.SemanticClass ids in the color image."""
+    """Maps a frame (and its pose T_map_color, when known) to an (H, W) uint8 image of semcli.classes.SemanticClass
+    ids in the color image."""
 
-    def __call__(self, frame: Frame) -> np.ndarray: ...
+    def __call__(self, frame: Frame, pose: RigidTransform | None = None) -> np.ndarray: ...
 
 
 class RecordedSegmenter:
@@ -25,7 +27,7 @@ class RecordedSegmenter:
     def __init__(self, session: str | Path = "the session") -> None:
         self.session = str(session)
 
-    def __call__(self, frame: Frame) -> np.ndarray:
+    def __call__(self, frame: Frame, pose: RigidTransform | None = None) -> np.ndarray:
         if frame.ground_truth is None:
             raise InputError(
                 f"{self.session}: frame {frame.index} has no recorded labels; use --segmenter model --model CKPT"
@@ -47,7 +49,8 @@ class ModelSegmenter:
     score or, with a dense semantic head, its labels with the masks of the checkpoint's ``instance_classes`` (none
     in the shipped one) painted over them. A frame's depth in the color image's pixels (registered to it when
     recorded raw, register.py) is the input of a depth-aware head and guides the labels onto depth edges
-    (``depth_guide`` > 0, segmentation/depth_guided.py)."""
+    (``depth_guide`` > 0, segmentation/depth_guided.py); a gravity-aware head also reads which way is up from the
+    frame's pose (the run's: /tf, the IMU's gravity or the configured static pose)."""
 
     def __init__(self, checkpoint: Path, score_threshold: float, depth_guide: float = 0.0) -> None:
         if not Path(checkpoint).is_file():
@@ -59,11 +62,13 @@ class ModelSegmenter:
         self.depth_guide = depth_guide
         self._reads_depth = depth_guide > 0 or self._predictor.cfg.semantic_head.depth_inputs
 
-    def __call__(self, frame: Frame) -> np.ndarray:
+    def __call__(self, frame: Frame, pose: RigidTransform | None = None) -> np.ndarray:
         if frame.color is None:
             raise InputError(f"frame {frame.index} has no color image; the model segmenter needs color")
         depth = color_depth(frame) if self._reads_depth else None
-        return self._lut[self._predictor.class_image(frame.color, depth, self.depth_guide)]
+        up = None if pose is None else pose.up
+        labels = self._predictor.class_image(frame.color, depth, self.depth_guide, up, frame.color_intrinsics.pinhole)
+        return self._lut[labels]
 
 
 def make_segmenter(

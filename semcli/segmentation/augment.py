@@ -4,6 +4,7 @@ random crop, mirror) and the final resize to the square network input; NumPy and
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -181,3 +182,24 @@ def corrupt_depth(grid: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     kept = rng.random(grid.shape) >= DEPTH_HOLES
     noise = np.exp(rng.normal(0.0, DEPTH_LOG_NOISE, grid.shape))
     return np.where(kept, grid * noise, 0.0).astype(np.float32)
+
+
+GRAVITY_DROP = 0.1
+"""Share of training images (with depth) whose up vector is withheld, so a gravity-aware head still labels
+frames without a pose."""
+GRAVITY_TILT_DEG = 2.0
+"""σ (deg) about each horizontal axis of the tilt added to a training image's up vector: an IMU's attitude error."""
+
+
+def corrupt_up(up: np.ndarray, rng: np.random.Generator) -> np.ndarray | None:
+    """A training image's up vector as a pose estimate would give it: None for GRAVITY_DROP of the images, else
+    tilted by a random rotation (σ GRAVITY_TILT_DEG about two axes perpendicular to it)."""
+    if rng.random() < GRAVITY_DROP:
+        return None
+    up = np.asarray(up, np.float64) / np.linalg.norm(up)
+    side = np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
+    side /= np.linalg.norm(side)
+    across = np.cross(up, side)
+    a, b = np.radians(rng.normal(0.0, GRAVITY_TILT_DEG, 2))
+    tilted = up + math.tan(a) * side + math.tan(b) * across
+    return tilted / np.linalg.norm(tilted)

@@ -6,7 +6,16 @@ from pathlib import Path
 from typing import Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, PositiveInt, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PositiveInt,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 from semcli.errors import InputError
 
@@ -51,12 +60,22 @@ class SemanticHeadConfig(_Strict):
     depth_inputs: bool = False
     """The dense head also reads the depth aligned to the image (semantic_head.depth_features), unknown (zeros)
     where a frame or data set has none."""
+    gravity_inputs: bool = False
+    """With ``depth_inputs``, the head also reads which way is up (the pose's gravity): each depth cell's height
+    relative to the camera and how horizontal its surface is (preprocess.gravity_grid); zeros without a pose."""
 
     @model_validator(mode="after")
     def _depth_needs_a_dense_head(self) -> SemanticHeadConfig:
         if self.depth_inputs and not self.convs:
             raise ValueError("depth_inputs feed a dense semantic head (convs > 0)")
         return self
+
+    @field_validator("gravity_inputs")
+    @classmethod
+    def _gravity_needs_depth(cls, value: bool, info: ValidationInfo) -> bool:
+        if value and not info.data.get("depth_inputs"):
+            raise ValueError("gravity_inputs place the depth input's points: they need depth_inputs")
+        return value
 
 
 class ModelConfig(_Strict):

@@ -25,9 +25,9 @@ from pycocotools.coco import COCO
 from torch.utils.data import ConcatDataset, Dataset
 
 from semcli.errors import InputError
-from semcli.segmentation.augment import Sample, augment, corrupt_depth, resize
-from semcli.segmentation.layout import depth_file, depth_folder
-from semcli.segmentation.preprocess import MEAN, depth_grid, depth_grid_size, to_tensor
+from semcli.segmentation.augment import Sample, augment, corrupt_depth, corrupt_up, resize
+from semcli.segmentation.layout import PINHOLE_FIELD, UP_FIELD, depth_file, depth_folder
+from semcli.segmentation.preprocess import MEAN, depth_grid, depth_grid_size, gravity_grid, to_tensor
 from semcli.session.folders import load_depth_mm
 
 
@@ -145,9 +145,11 @@ class CocoSegmentation(Dataset):
 
     target is dict(boxes (N,4) x1y1x2y2 normalised, labels (N,) int64 class index, masks (N,S,S) float), with
     ``depth`` also depth (1, g, g) metres (preprocess.depth_grid; zeros where the set has no depth folder), an
-    input of a depth-aware head rather than a target; meta is dict(image_id, height, width). Training samples are
-    augmented with a generator seeded by (seed, epoch, index), so a run is reproducible and a resumed run sees the
-    same samples; ``depth_noise`` corrupts the depth grid likewise (augment.corrupt_depth), augmented or not.
+    input of a depth-aware head rather than a target, and with ``gravity`` the image record's up vector and pinhole
+    turned into preprocess.gravity_grid's channels after it (zeros for a record without them); meta is
+    dict(image_id, height, width). Training samples are augmented with a generator seeded by (seed, epoch, index),
+    so a run is reproducible and a resumed run sees the same samples; ``depth_noise`` corrupts the depth grid and
+    the up vector likewise (augment.corrupt_depth, corrupt_up), augmented or not.
     """
 
     def __init__(
@@ -161,13 +163,17 @@ class CocoSegmentation(Dataset):
         seed: int = 0,
         depth: bool = False,
         depth_noise: bool = False,
+        gravity: bool = False,
     ) -> None:
         if depth and train:
             raise ValueError("augmentation does not move the depth: a depth input needs train=False")
+        if gravity and not depth:
+            raise ValueError("the gravity channels follow the depth input: gravity needs depth")
         self.files = split_files(data_dir, split)
-        self.depth, self.depth_noise = depth, depth_noise
+        self.depth, self.depth_noise, self.gravity = depth, depth_noise, gravity
         self.has_depth = depth_folder(self.files.images).is_dir()
         self.coco = load_coco(self.files.annotations)
+        self.has_gravity = all(UP_FIELD in r and PINHOLE_FIELD in r for r in self.coco.imgs.values())
         self.classes = list(classes)
         self.labels = category_to_label(self.coco, self.classes)
         self.image_ids = sorted(self.coco.imgs)
@@ -227,15 +233,21 @@ class CocoSegmentation(Dataset):
         return raw.astype(np.float32) / 1000.0
 
     def _depth_input(self, index: int, shape: tuple[int, int]) -> torch.Tensor:
-        """The (1, g, g) depth grid of an image, corrupted with ``depth_noise``; zeros without depth."""
+        """The (1, g, g) depth grid of an image, corrupted with ``depth_noise``, and with ``gravity`` its
+        gravity_grid channels after it; zeros without depth (or without an up vector and pinhole)."""
         g = depth_grid_size(self.input_size)
         depth = self.load_depth(index, shape)
-        if depth is None:
-            return torch.zeros((1, g, g))
-        grid = depth_grid(depth, self.input_size)
-        if self.depth_noise:
+        grid = np.zeros((g, g), np.float32) if depth is None else depth_grid(depth, self.input_size)
+        if self.depth_noise and depth is not None:
             grid = corrupt_depth(grid, np.random.default_rng([self.seed, self.epoch, index, 1]))
-        return torch.from_numpy(grid)[None]
+        if not self.gravity:
+            return torch.from_numpy(grid)[None]
+        info = self.coco.imgs[self.image_ids[index]]
+        up = np.asarray(info[UP_FIELD], np.float64) if UP_FIELD in info and PINHOLE_FIELD in info else None
+        if self.depth_noise and up is not None:
+            up = corrupt_up(up, np.random.default_rng([self.seed, self.epoch, index, 2]))
+        features = gravity_grid(grid, up, info.get(PINHOLE_FIELD), (shape[1], shape[0]))
+        return torch.from_numpy(np.concatenate([grid[None], features]))
 
     def __getitem__(self, index: int) -> tuple[torch.Tensor, dict[str, torch.Tensor], dict[str, int]]:
         rgb, sample = self.load(index)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -86,13 +86,19 @@ class Predictor:
         return cls(model, cfg, classes, device, score_threshold)
 
     def _infer(
-        self, rgb: np.ndarray, labels: list[int] | None = None, depth: np.ndarray | None = None
+        self,
+        rgb: np.ndarray,
+        labels: list[int] | None = None,
+        depth: np.ndarray | None = None,
+        up: np.ndarray | None = None,
+        pinhole: Sequence[float] | None = None,
     ) -> tuple[dict[str, torch.Tensor], Detections]:
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
             raise InputError(f"predictor: expected an (H, W, 3) uint8 RGB image, got {rgb.shape} {rgb.dtype}")
         grid = None
-        if self.cfg.semantic_head.depth_inputs and depth is not None and depth.shape == rgb.shape[:2]:
-            grid = depth_tensor(depth, self.cfg.input_size).to(self.device)
+        head = self.cfg.semantic_head
+        if head.depth_inputs and depth is not None and depth.shape == rgb.shape[:2]:
+            grid = depth_tensor(depth, self.cfg.input_size, head.gravity_inputs, up, pinhole).to(self.device)
         with torch.inference_mode():
             preds = self.model(to_tensor(rgb, self.cfg.input_size).to(self.device), grid)
             dets = postprocess(preds, [rgb.shape[:2]], score_threshold=self.score_threshold, labels=labels)[0]
@@ -102,10 +108,17 @@ class Predictor:
         """Instances above the score threshold, boxes and masks at the image's size."""
         return self._infer(rgb)[1]
 
-    def class_image(self, rgb: np.ndarray, depth: np.ndarray | None = None, depth_guide: float = 0.0) -> np.ndarray:
+    def class_image(
+        self,
+        rgb: np.ndarray,
+        depth: np.ndarray | None = None,
+        depth_guide: float = 0.0,
+        up: np.ndarray | None = None,
+        pinhole: Sequence[float] | None = None,
+    ) -> np.ndarray:
         """(H, W) uint8 per-pixel class: index in ``classes`` + 1, 0 background (see ``class_image``; ``depth``: (H, W)
-        metres aligned to ``rgb``, the guide and, for a depth-aware head, its input); masks are made only for the
-        classes it paints."""
-        preds, dets = self._infer(rgb, painted_labels(self.cfg, self.classes), depth)
+        metres aligned to ``rgb``, the guide and, for a depth-aware head, its input; ``up`` in the camera frame and
+        ``rgb``'s ``pinhole``, a gravity-aware head's other input); masks are made only for the classes it paints."""
+        preds, dets = self._infer(rgb, painted_labels(self.cfg, self.classes), depth, up, pinhole)
         with torch.inference_mode():
             return class_image(preds, dets, rgb.shape[:2], self.cfg, self.classes, depth, depth_guide)

@@ -4,6 +4,7 @@ input size, ImageNet normalisation."""
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import cv2
 import numpy as np
@@ -71,6 +72,63 @@ def depth_grid(depth: np.ndarray, input_size: int) -> np.ndarray:
     return np.where(share >= MIN_VALID_SHARE, total / np.maximum(share, 1e-6), 0.0).astype(np.float32)
 
 
-def depth_tensor(depth: np.ndarray, input_size: int) -> Tensor:
-    """depth_grid as the [1, 1, g, g] tensor a depth-aware model takes beside to_tensor's image."""
-    return torch.from_numpy(depth_grid(depth, input_size))[None, None]
+def depth_tensor(
+    depth: np.ndarray,
+    input_size: int,
+    gravity: bool = False,
+    up: np.ndarray | None = None,
+    pinhole: Sequence[float] | None = None,
+) -> Tensor:
+    """depth_grid as the [1, 1, g, g] tensor a depth-aware model takes beside to_tensor's image; with ``gravity``
+    (a gravity-aware head) [1, 1 + GRAVITY_FEATURES, g, g], gravity_grid's channels of ``up`` and the image's
+    ``pinhole`` after the depth."""
+    grid = depth_grid(depth, input_size)
+    if not gravity:
+        return torch.from_numpy(grid)[None, None]
+    features = gravity_grid(grid, up, pinhole, (depth.shape[1], depth.shape[0]))
+    return torch.from_numpy(np.concatenate([grid[None], features]))[None]
+
+
+GRAVITY_FEATURES = 4
+"""Channels gravity_grid adds to a gravity-aware head's depth input: known, height along up (m), |normal · up|,
+normal known."""
+NORMAL_SPAN = 2
+"""Cells either side of a cell whose points give its normal: wider than the neighbours, so that the depth noise
+of one cell (1% at 2 m is about a cell's width) does not swamp the surface's slope."""
+HEIGHT_LIMIT = 3.0
+"""Heights above the camera are clamped to ±HEIGHT_LIMIT m (the head sees a room, not a building)."""
+
+
+def gravity_grid(
+    grid: np.ndarray, up: np.ndarray | None, pinhole: Sequence[float] | None, image_size: tuple[int, int]
+) -> np.ndarray:
+    """(GRAVITY_FEATURES, g, g) float32 from a depth grid (depth_grid of an image of ``image_size`` (W, H) pixels
+    with the pinhole (fx, fy, cx, cy)) and ``up``, the unit vector against gravity in the camera frame: where a
+    cell's depth is known, its height along up relative to the camera, and how horizontal its surface is (|n · up|
+    of the normal of the points NORMAL_SPAN cells either side; floors and treads 1, risers, walls and doors 0).
+    All zeros where ``up`` or ``pinhole`` is None (no pose): the head then reads the depth alone."""
+    g = grid.shape[0]
+    out = np.zeros((GRAVITY_FEATURES, g, g), np.float32)
+    if up is None or pinhole is None:
+        return out
+    fx, fy, cx, cy = (float(c) for c in pinhole)
+    width, height = image_size
+    centres = np.arange(g, dtype=np.float64) + 0.5  # cell centres in image pixels (the grid stretches the image)
+    u, v = centres * width / g - 0.5, centres * height / g - 0.5
+    z = grid.astype(np.float64)
+    points = np.stack([(u[None, :] - cx) / fx * z, (v[:, None] - cy) / fy * z, z], axis=-1)
+    known = z > 0
+    up = np.asarray(up, np.float64) / np.linalg.norm(up)
+    out[0] = known
+    out[1] = np.where(known, np.clip(points @ up, -HEIGHT_LIMIT, HEIGHT_LIMIT), 0.0)
+    s = NORMAL_SPAN
+    inner = (slice(s, g - s), slice(s, g - s))
+    along_x = points[s:-s, 2 * s :] - points[s:-s, : -2 * s]
+    along_y = points[2 * s :, s:-s] - points[: -2 * s, s:-s]
+    normal = np.cross(along_x, along_y)
+    length = np.linalg.norm(normal, axis=-1)
+    both = known[inner] & known[s:-s, 2 * s :] & known[s:-s, : -2 * s] & known[2 * s :, s:-s] & known[: -2 * s, s:-s]
+    both &= length > 0
+    out[2][inner] = np.where(both, np.abs(normal @ up) / np.maximum(length, 1e-12), 0.0)
+    out[3][inner] = both
+    return out

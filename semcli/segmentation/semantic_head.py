@@ -1,6 +1,7 @@
 """The dense semantic head: P3-P5 -> softmax logits over background + classes at stride 4, the labels of the
 "stuff" (ground, stairs, background) whose regions instance masks cover only in part (Panoptic FPN's idea); with
-``depth_inputs`` it also reads the aligned depth, where treads and risers differ even when they look alike."""
+``depth_inputs`` it also reads the aligned depth, where treads and risers differ even when they look alike, and with
+``gravity_inputs`` which way is up, where a wall facing the camera stops looking like a riser."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from torch.nn import functional
 from semcli.segmentation.config import SemanticHeadConfig
 from semcli.segmentation.depth_guided import depth_guided_class_image
 from semcli.segmentation.fpn import conv_norm
+from semcli.segmentation.preprocess import GRAVITY_FEATURES
 
 LEVELS = 3
 """Pyramid levels the head reads (P3, P4, P5): P4 and P5 give the context a 40x40 P3 lacks on a staircase."""
@@ -52,9 +54,10 @@ class DenseSemanticHead(nn.Module):
         layers: list[nn.Module] = []
         cin = LEVELS * fpn_channels
         self.depth: nn.Module | None = None
+        self.input_channels = 1 + GRAVITY_FEATURES * cfg.gravity_inputs
         if cfg.depth_inputs:
             self.depth = nn.Sequential(
-                nn.Conv2d(DEPTH_FEATURES, DEPTH_CHANNELS // 2, 3, padding=1),
+                nn.Conv2d(DEPTH_FEATURES + self.input_channels - 1, DEPTH_CHANNELS // 2, 3, padding=1),
                 nn.ReLU(inplace=True),
                 nn.Conv2d(DEPTH_CHANNELS // 2, DEPTH_CHANNELS, 3, stride=2, padding=1),
                 nn.ReLU(inplace=True),
@@ -67,8 +70,9 @@ class DenseSemanticHead(nn.Module):
         self.classify = nn.Conv2d(cin, num_classes + 1, 1)
 
     def forward(self, pyramid: list[Tensor], depth: Tensor | None = None) -> Tensor:
-        """Logits [B, C+1, 2h, 2w] of P3's h x w; ``depth`` [B, 1, 2h, 2w] metres (preprocess.depth_grid), read
-        only with ``depth_inputs`` (None there: unknown everywhere)."""
+        """Logits [B, C+1, 2h, 2w] of P3's h x w; ``depth`` [B, 1, 2h, 2w] metres (preprocess.depth_grid), with
+        ``gravity_inputs`` followed by preprocess.gravity_grid's channels, read only with ``depth_inputs`` (None
+        there: unknown everywhere)."""
         size = pyramid[0].shape[-2:]
         levels = [pyramid[0]] + [
             functional.interpolate(p, size=size, mode="bilinear", align_corners=False) for p in pyramid[1:LEVELS]
@@ -76,8 +80,9 @@ class DenseSemanticHead(nn.Module):
         if self.depth is not None:
             b, (h, w) = pyramid[0].shape[0], size
             if depth is None:
-                depth = pyramid[0].new_zeros((b, 1, 2 * h, 2 * w))
-            features = depth_features(depth.float()).to(pyramid[0])  # 1/z and ln z in float32, also under AMP
+                depth = pyramid[0].new_zeros((b, self.input_channels, 2 * h, 2 * w))
+            depth = depth.float()  # 1/z and ln z in float32, also under AMP
+            features = torch.cat([depth_features(depth[:, :1]), depth[:, 1:]], dim=1).to(pyramid[0])
             levels.append(self.depth(features))
         logits = self.classify(self.body(torch.cat(levels, dim=1)))
         return functional.interpolate(logits, scale_factor=2, mode="bilinear", align_corners=False)

@@ -45,7 +45,7 @@ from semcli.segmentation.data import (
     split_files,
 )
 from semcli.segmentation.evaluation import evaluate, semantic_summary
-from semcli.segmentation.layout import depth_folder
+from semcli.segmentation.layout import PINHOLE_FIELD, UP_FIELD, depth_folder
 from semcli.segmentation.loss import YolactLoss, balanced_class_weights
 from semcli.segmentation.split import check_joined_leakage, check_leakage, manifest_of
 from semcli.segmentation.yolact import Yolact, build_model
@@ -85,6 +85,9 @@ class TrainConfig(BaseModel):
     depth_inputs: bool | None = None
     """The dense head also reads each image's depth (semantic_head.depth_features; training without augmentation);
     other than the checkpoint's, a fresh head. None: the checkpoint's or model config's."""
+    gravity_inputs: bool | None = None
+    """With depth inputs, the head also reads which way is up (each image record's up vector and pinhole,
+    preprocess.gravity_grid); other than the checkpoint's, a fresh head. None: the checkpoint's or model config's."""
     trainable: Literal["all", "semantic"] = "all"
     """semantic: train only the semantic head on a trained model (--from), the rest frozen; best.pt by validation
     pixel accuracy of the class image (mean IoU with class_balance)."""
@@ -142,6 +145,13 @@ def init_distributed(device: str) -> DistInfo:
     if not dist.is_initialized():
         dist.init_process_group(backend="nccl" if device.startswith("cuda") else "gloo")
     return DistInfo(dist.get_rank(), dist.get_world_size())
+
+
+def leave_distributed() -> None:
+    """Leave the process group, when one was joined: its threads stop now rather than at interpreter exit, where a
+    rank under load was seen to abort ('terminate called without an active exception', exit -6)."""
+    if dist.is_initialized():
+        dist.destroy_process_group()
 
 
 def seed_everything(seed: int) -> None:
@@ -260,12 +270,21 @@ def resolve_classes(config: TrainConfig) -> list[str]:
 
 
 def with_semantic_head(
-    cfg: ModelConfig, convs: int | None, depth_inputs: bool | None = None, channels: int | None = None
+    cfg: ModelConfig,
+    convs: int | None,
+    depth_inputs: bool | None = None,
+    channels: int | None = None,
+    gravity_inputs: bool | None = None,
 ) -> ModelConfig:
-    """The model config with its semantic head's conv count, depth inputs and channels replaced (None: unchanged);
-    InputError naming the options when the result is not a valid head (depth inputs or channels without a dense
-    head: YOLACT's auxiliary conv has no width to set)."""
-    given = (("convs", convs), ("depth_inputs", depth_inputs), ("channels", channels))
+    """The model config with its semantic head's conv count, depth and gravity inputs and channels replaced (None:
+    unchanged); InputError naming the options when the result is not a valid head (depth inputs or channels without
+    a dense head: YOLACT's auxiliary conv has no width to set; gravity inputs without depth inputs)."""
+    given = (
+        ("convs", convs),
+        ("depth_inputs", depth_inputs),
+        ("channels", channels),
+        ("gravity_inputs", gravity_inputs),
+    )
     update = {k: v for k, v in given if v is not None}
     if all(getattr(cfg.semantic_head, k) == v for k, v in update.items()):
         return cfg
@@ -280,7 +299,12 @@ def with_semantic_head(
     return cfg.model_copy(update={"semantic_head": head})
 
 
-_HEAD_OPTIONS = {"convs": "--semantic-convs", "channels": "--semantic-channels", "depth_inputs": "--depth-inputs"}
+_HEAD_OPTIONS = {
+    "convs": "--semantic-convs",
+    "channels": "--semantic-channels",
+    "depth_inputs": "--depth-inputs",
+    "gravity_inputs": "--gravity-inputs",
+}
 """The train command's option behind each SemanticHeadConfig field (with_semantic_head's messages)."""
 
 
@@ -303,6 +327,16 @@ def require_depth(data: CocoSegmentation) -> None:
         )
 
 
+def require_gravity(data: CocoSegmentation) -> None:
+    """InputError naming the split's annotations when an image record lacks the up vector or pinhole that a
+    gravity-aware head reads."""
+    if not data.has_gravity:
+        raise InputError(
+            f"{data.files.annotations}: image records without '{UP_FIELD}' and '{PINHOLE_FIELD}', which the "
+            "gravity-aware head reads: render the set again with `semcli synth --dataset`, or --no-gravity-inputs"
+        )
+
+
 def model_from_checkpoint(
     path: Path,
     classes: list[str],
@@ -311,9 +345,11 @@ def model_from_checkpoint(
     frozen: bool = False,
     depth_inputs: bool | None = None,
     semantic_channels: int | None = None,
+    gravity_inputs: bool | None = None,
 ) -> tuple[Yolact, ModelConfig]:
     """A model with a checkpoint's weights, its class-specific rows remapped onto classes (finetuning); with a
-    ``semantic_convs``, ``depth_inputs`` or ``semantic_channels`` other than the checkpoint's, a fresh semantic head
+    ``semantic_convs``, ``depth_inputs``, ``gravity_inputs`` or ``semantic_channels`` other than the checkpoint's, a
+    fresh semantic head
     of that shape and every other weight from the checkpoint (InputError when the checkpoint lacks any of them).
     ``frozen`` (all but the semantic head stays as loaded): remapped rows would stay random, so the classes must be
     the checkpoint's (else InputError)."""
@@ -324,7 +360,7 @@ def model_from_checkpoint(
             f"({', '.join(classes)})"
         )
     saved = model_config_from_dict(state["model_config"], str(path))
-    cfg = with_semantic_head(saved, semantic_convs, depth_inputs, semantic_channels)
+    cfg = with_semantic_head(saved, semantic_convs, depth_inputs, semantic_channels, gravity_inputs)
     model = build_model(cfg, len(state["classes"]))
     if cfg is saved:
         model.load_state_dict(state["model"])
@@ -374,6 +410,7 @@ class Trainer:
                 frozen=config.trainable == "semantic",
                 depth_inputs=config.depth_inputs,
                 semantic_channels=config.semantic_channels,
+                gravity_inputs=config.gravity_inputs,
             )
         else:
             self.model_cfg = with_semantic_head(
@@ -381,6 +418,7 @@ class Trainer:
                 config.semantic_convs,
                 config.depth_inputs,
                 config.semantic_channels,
+                config.gravity_inputs,
             )
             model = build_model(self.model_cfg, len(self.classes))
         if config.trainable == "semantic":
@@ -398,6 +436,7 @@ class Trainer:
             model.cfg = self.model_cfg
         self.model = model.to(self.device)
         size, depth = self.model_cfg.input_size, self.model_cfg.semantic_head.depth_inputs
+        gravity = self.model_cfg.semantic_head.gravity_inputs
         if depth and config.augment:
             raise InputError(
                 "the model's semantic head reads depth (--depth-inputs, or a depth-aware --from), which augmentation "
@@ -413,6 +452,7 @@ class Trainer:
                 seed=config.seed,
                 depth=depth,
                 depth_noise=depth,
+                gravity=gravity,
             )
             for root in (config.data, *config.extra_data)
         ]
@@ -421,6 +461,8 @@ class Trainer:
                 raise InputError(f"{s.files.annotations}: the train split has no images")
             if depth:
                 require_depth(s)
+            if gravity:
+                require_gravity(s)
         self.train_set: CocoSegmentation | JoinedSplits = sets[0] if len(sets) == 1 else JoinedSplits(sets)
         self.val_set = self._val_set(size)
         self.iters_per_epoch = math.ceil(
@@ -460,10 +502,12 @@ class Trainer:
         split = self.config.val_split
         if split is None or split not in available_splits(self.config.data):
             return None
-        depth = self.model_cfg.semantic_head.depth_inputs
-        val_set = CocoSegmentation(self.config.data, split, self.classes, size, train=False, depth=depth)
+        depth, gravity = self.model_cfg.semantic_head.depth_inputs, self.model_cfg.semantic_head.gravity_inputs
+        val_set = CocoSegmentation(self.config.data, split, self.classes, size, depth=depth, gravity=gravity)
         if depth:
             require_depth(val_set)
+        if gravity:
+            require_gravity(val_set)
         val_set.ground_truth()  # a split that cannot be scored fails now, not after the first epoch
         return val_set
 

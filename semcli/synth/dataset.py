@@ -18,7 +18,7 @@ from pycocotools import mask as mask_utils
 from semcli.atomic import output_folder, write_atomically
 from semcli.classes import SEGMENTATION_CLASSES, SemanticClass
 from semcli.geometry import CameraIntrinsics, RigidTransform, rotation_zyx
-from semcli.segmentation.layout import depth_file, depth_folder
+from semcli.segmentation.layout import PINHOLE_FIELD, UP_FIELD, depth_file, depth_folder
 from semcli.session.images import depth_millimetres
 from semcli.synth.camera import COLOR_OFFSET, d455_intrinsics, link_to, make_trajectory
 from semcli.synth.render import CameraResponse, Hits, Raycaster, shade
@@ -178,6 +178,11 @@ def encode_png(image: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
+def _camera_fields(pose_color: RigidTransform, k: CameraIntrinsics) -> dict[str, list[float]]:
+    """The image record's up vector and pinhole (layout.UP_FIELD, PINHOLE_FIELD) of a color camera at T_map_color."""
+    return {UP_FIELD: [round(float(c), 6) for c in pose_color.up], PINHOLE_FIELD: [float(c) for c in k.pinhole]}
+
+
 def _scene_views(
     rng: np.random.Generator, spec: DatasetSpec, k: CameraIntrinsics, n: int
 ) -> list[tuple[bytes, Hits, dict[str, object]]]:
@@ -194,17 +199,23 @@ def _scene_views(
             t = float(rng.uniform(0.0, duration))
             walkers = [(*w.placement(t)[:2], 1.2) for w in scene.walkers]
             pose = random_view(rng, trajectory.pose(t), scene.landmarks + walkers)
-            color, hits, _ = color_view(Raycaster(scene.mesh_at(t)), scene, pose, k, texture_seed, rng)
-            out.append((encode_jpeg(color, spec.jpeg_quality), hits, {}))
+            color, hits, pose_color = color_view(Raycaster(scene.mesh_at(t)), scene, pose, k, texture_seed, rng)
+            out.append((encode_jpeg(color, spec.jpeg_quality), hits, _camera_fields(pose_color, k)))
         return out
     scene = make_varied_scene(rng)
     caster = Raycaster(scene.static)
     texture_seed = int(rng.integers(0, 2**31))
     for _ in range(n):
         pose, mode, platform = varied_view(rng, scene, caster)
-        hits = caster.view(k, pose.compose(link_to(COLOR_OFFSET)))
+        pose_color = pose.compose(link_to(COLOR_OFFSET))
+        hits = caster.view(k, pose_color)
         color = shade(caster, hits, scene.materials, scene.lighting, texture_seed, rng, random_response(rng, k.width))
-        extra = {"view": mode, "platform": platform, "camera_height": round(float(pose.translation[2]), 3)}
+        extra = {
+            "view": mode,
+            "platform": platform,
+            "camera_height": round(float(pose.translation[2]), 3),
+            **_camera_fields(pose_color, k),
+        }
         out.append((encode_jpeg(color, int(rng.integers(55, 96))), hits, extra))
     return out
 

@@ -1,0 +1,187 @@
+"""The gravity-aware head's inputs: heights and surface orientation from a depth grid and the up vector, against
+analytic planes seen by a tilted camera; the up vector a synthetic data set records against its own depth; the
+training corruption of the up vector; the head reading the channels."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+from seg_shapes import write_tiny_model_config
+
+from semcli.classes import SemanticClass
+from semcli.errors import InputError
+from semcli.geometry import RigidTransform
+from semcli.pipeline.pose import static_pose
+from semcli.segmentation.augment import GRAVITY_DROP, GRAVITY_TILT_DEG, corrupt_up
+from semcli.segmentation.config import SemanticHeadConfig, load_model_config
+from semcli.segmentation.data import CocoSegmentation
+from semcli.segmentation.preprocess import GRAVITY_FEATURES, NORMAL_SPAN, gravity_grid, resize_mask
+from semcli.segmentation.semantic_head import DEPTH_CHANNELS, DenseSemanticHead
+from semcli.segmentation.trainer import TrainConfig, Trainer, with_semantic_head
+from semcli.segmentation.yolact import build_model
+from semcli.synth.dataset import DatasetSpec, write_dataset
+
+CLASSES = ["ground", "stairs", "person", "door"]
+G, WIDTH, HEIGHT = 48, 96, 72
+PINHOLE = (70.0, 70.0, 47.5, 35.5)
+
+
+def _cell_rays() -> np.ndarray:
+    """(G, G, 3) camera-frame rays (z = 1) through the grid's cell centres, the image stretched to the grid."""
+    fx, fy, cx, cy = PINHOLE
+    centres = np.arange(G) + 0.5
+    u, v = centres * WIDTH / G - 0.5, centres * HEIGHT / G - 0.5
+    x, y = np.meshgrid((u - cx) / fx, (v - cy) / fy)
+    return np.stack([x, y, np.ones_like(x)], axis=-1)
+
+
+def _plane_depth(pose: RigidTransform, normal: np.ndarray, offset: float) -> np.ndarray:
+    """(G, G) depth (z along the optical axis) where each cell's ray meets the map plane n·p = offset, 0 where it
+    meets it behind the camera or not at all."""
+    rays = _cell_rays() @ pose.rotation.T  # in the map frame, one unit of depth each
+    along = rays @ normal
+    t = (offset - pose.translation @ normal) / np.where(np.abs(along) > 1e-9, along, np.nan)
+    return np.nan_to_num(np.where(t > 0, t, 0.0)).astype(np.float32)
+
+
+def test_floor_seen_from_a_pitched_rolled_camera_is_level_at_minus_its_height() -> None:
+    pose = static_pose(0.8, math.radians(12.0), math.radians(10.0))
+    depth = _plane_depth(pose, np.array([0.0, 0.0, 1.0]), 0.0)
+    known = depth > 0
+    assert 0.3 < known.mean() < 0.9  # the horizon crosses the view
+    out = gravity_grid(depth, pose.up, PINHOLE, (WIDTH, HEIGHT))
+    assert out.shape == (GRAVITY_FEATURES, G, G)
+    np.testing.assert_array_equal(out[0], known)
+    np.testing.assert_allclose(out[1][known], -0.8, atol=1e-5)
+    normal_known = out[3] > 0
+    assert normal_known.sum() > 0.8 * known[NORMAL_SPAN:-NORMAL_SPAN, NORMAL_SPAN:-NORMAL_SPAN].sum()
+    np.testing.assert_allclose(out[2][normal_known], 1.0, atol=1e-5)
+    assert not out[1:][:, ~known].any()
+
+
+def _whole(surface: np.ndarray) -> np.ndarray:
+    """Cells on ``surface`` whose NORMAL_SPAN neighbours along x and y are on it too (their normal is its own)."""
+    s = NORMAL_SPAN
+    out = np.zeros_like(surface)
+    out[s:-s, s:-s] = (
+        surface[s:-s, s:-s]
+        & surface[s:-s, 2 * s :]
+        & surface[s:-s, : -2 * s]
+        & surface[2 * s :, s:-s]
+        & surface[: -2 * s, s:-s]
+    )
+    return out
+
+
+def test_riser_ahead_is_vertical_and_its_cells_have_their_map_height() -> None:
+    pose = static_pose(0.5, math.radians(15.0), math.radians(-6.0))
+    ahead = pose.rotation[:, 2].copy()
+    ahead[2] = 0.0
+    ahead /= np.linalg.norm(ahead)  # a wall 2 m ahead along the camera's horizontal view, facing it
+    floor = _plane_depth(pose, np.array([0.0, 0.0, 1.0]), 0.0)
+    wall = _plane_depth(pose, ahead, 2.0 + pose.translation @ ahead)
+    depth = np.where((wall > 0) & ((floor == 0) | (wall < floor)), wall, floor)
+    out = gravity_grid(depth, pose.up, PINHOLE, (WIDTH, HEIGHT))
+    points = _cell_rays() * depth[..., None] @ pose.rotation.T + pose.translation  # map-frame points
+    np.testing.assert_allclose(out[1][depth > 0], points[depth > 0][:, 2] - 0.5, atol=1e-5)
+    on_wall = (depth == wall) & (depth > 0)
+    on_floor = (depth == floor) & (depth > 0) & ~on_wall
+    whole_wall, whole_floor = _whole(on_wall), _whole(on_floor)
+    assert whole_wall.sum() > 100 and whole_floor.sum() > 100
+    np.testing.assert_allclose(out[2][whole_wall], 0.0, atol=1e-5)
+    np.testing.assert_allclose(out[2][whole_floor], 1.0, atol=1e-5)
+
+
+def test_without_up_or_pinhole_every_channel_is_zero() -> None:
+    depth = np.full((G, G), 2.0, np.float32)
+    assert not gravity_grid(depth, None, PINHOLE, (WIDTH, HEIGHT)).any()
+    assert not gravity_grid(depth, np.array([0.0, -1.0, 0.0]), None, (WIDTH, HEIGHT)).any()
+
+
+def test_corrupt_up_withholds_a_share_and_tilts_the_rest_by_the_imu_error() -> None:
+    up = np.array([0.1, -0.9, -0.4])
+    up /= np.linalg.norm(up)
+    draws = [corrupt_up(up, np.random.default_rng([5, i])) for i in range(4000)]
+    kept = [d for d in draws if d is not None]
+    assert abs(1 - len(kept) / len(draws) - GRAVITY_DROP) < 0.02
+    np.testing.assert_allclose(np.linalg.norm(kept, axis=1), 1.0, atol=1e-12)
+    tilt = np.degrees(np.arccos(np.clip(np.asarray(kept) @ up, -1.0, 1.0)))
+    # two independent axes of σ each: the tilt is Rayleigh distributed, E[tilt²] = 2σ²
+    assert np.sqrt(np.mean(tilt**2)) == pytest.approx(math.sqrt(2) * GRAVITY_TILT_DEG, rel=0.05)
+
+
+def test_a_gravity_aware_head_reads_the_channels_and_runs_without_them() -> None:
+    torch.manual_seed(0)
+    cfg = SemanticHeadConfig(convs=1, channels=8, depth_inputs=True, gravity_inputs=True)
+    head = DenseSemanticHead(16, cfg, 4, "group").eval()
+    pyramid = [torch.randn(1, 16, 8 // 2**i, 8 // 2**i) for i in range(3)]
+    inputs = torch.zeros(1, 1 + GRAVITY_FEATURES, 16, 16)
+    inputs[:, 0] = 2.0
+    with torch.no_grad():
+        level = head(pyramid, inputs)
+        inputs[:, 1], inputs[:, 2], inputs[:, 3], inputs[:, 4] = 1.0, -0.6, 1.0, 1.0
+        floor = head(pyramid, inputs)
+        none = head(pyramid, None)
+    assert level.shape == floor.shape == none.shape == (1, 5, 16, 16)
+    assert not torch.allclose(level, floor)
+
+
+@pytest.fixture(scope="module")
+def rendered(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A small wide-domain data set as `semcli synth --dataset` writes it."""
+    root = tmp_path_factory.mktemp("gravity_set")
+    write_dataset(root, DatasetSpec(seed=9, split=(10, 0, 0), width=424, height=240))
+    return root
+
+
+def test_a_data_set_records_the_up_vector_its_depth_agrees_with(rendered: Path) -> None:
+    tmp_path = rendered
+    data = CocoSegmentation(tmp_path, "train", CLASSES, 320, depth=True, gravity=True)
+    assert data.has_gravity
+    below = 0
+    for i in range(len(data)):
+        info = data.coco.imgs[data.image_ids[i]]
+        inputs = data[i][1]["depth"].numpy()
+        assert inputs.shape[0] == 1 + GRAVITY_FEATURES
+        labels = np.array(Image.open(tmp_path / "labels" / "train" / f"{Path(info['file_name']).stem}_class.png"))
+        ground = (resize_mask(labels, inputs.shape[2], inputs.shape[1]) == SemanticClass.GROUND) & (inputs[4] > 0)
+        if ground.sum() < 50:
+            continue
+        assert np.median(inputs[3][ground]) > 0.99  # the floor and landings are level
+        if info["view"] == "below":  # standing on the floor at z = 0: the floor lies the camera's height below it
+            below += 1
+            assert np.mean(np.abs(inputs[2][ground] + info["camera_height"]) < 0.03) > 0.9
+    assert below >= 2
+
+
+def test_gravity_inputs_need_depth_inputs_and_every_record_to_say_which_way_is_up(
+    rendered: Path, tmp_path: Path
+) -> None:
+    lite = load_model_config("yolact_res2net_lite")
+    with pytest.raises(InputError, match=r"^--gravity-inputs: .*they need depth_inputs"):
+        with_semantic_head(lite, 1, False, None, True)
+    depth_only, aware = (
+        build_model(with_semantic_head(lite, 1, True), 4),
+        build_model(with_semantic_head(lite, 1, True, None, True), 4),
+    )
+    count = lambda model: sum(p.numel() for p in model.parameters())  # noqa: E731
+    assert count(aware) - count(depth_only) == GRAVITY_FEATURES * (DEPTH_CHANNELS // 2) * 3 * 3  # the first conv's
+    data = tmp_path / "data"
+    shutil.copytree(rendered, data)
+    tiny = write_tiny_model_config(tmp_path / "tiny.yaml")
+    config = {"data": data, "out": tmp_path / "run", "model_name": str(tiny), "semantic_convs": 1}
+    config |= {"depth_inputs": True, "gravity_inputs": True, "augment": False, "val_split": None, "check_data": False}
+    assert Trainer(TrainConfig.model_validate(config)).train_set[0][1]["depth"].shape[0] == 1 + GRAVITY_FEATURES
+    ann = data / "annotations" / "instances_train.json"
+    coco = json.loads(ann.read_text())
+    del coco["images"][3]["up"]
+    ann.write_text(json.dumps(coco))
+    with pytest.raises(InputError, match=r"instances_train\.json: image records without 'up' and 'pinhole'"):
+        Trainer(TrainConfig.model_validate(config))
