@@ -15,7 +15,7 @@ from semcli.pipeline.register import depth_in_color
 from semcli.segmentation.config import load_model_config
 from semcli.segmentation.postprocess import postprocess
 from semcli.segmentation.predictor import Predictor
-from semcli.segmentation.preprocess import to_tensor
+from semcli.segmentation.preprocess import GRAVITY_FEATURES, depth_grid, gravity_grid, to_tensor
 from semcli.segmentation.semantic_head import dense_class_image
 from semcli.segmentation.yolact import Yolact, build_model
 from semcli.session.frames import Source
@@ -23,6 +23,9 @@ from semcli.session.frames import Source
 CONFIGS = ["yolact_res2net_lite", "yolact_r50", "yolact_res2net50"]
 IMAGE_SIZE = (480, 640)
 INSTANCES = 10
+D455_COLOR = CameraIntrinsics.from_hfov(848, 480, 90.0)
+PITCHED_UP = np.array([0.0, -np.cos(np.radians(20.0)), -np.sin(np.radians(20.0))])
+"""Up in the optical frame of a camera pitched 20° down (x right, y down, z ahead)."""
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -87,11 +90,13 @@ def test_shipped_class_image_848x480(benchmark, depth_guide: float) -> None:
     """build-map's per-frame segmentation with the shipped checkpoint at the D455's 848x480: network, instance
     post-processing and the class image (with the dense semantic head, its logits resized to the frame, plainly or
     guided by depth: a floor receding from 1 to 4 m; a random image's labels have class edges everywhere, so the
-    guided figure is an upper bound)."""
+    guided figure is an upper bound). The up vector of a camera pitched 20° down is passed as build-map passes the
+    pose; a head without gravity inputs ignores it."""
     predictor = Predictor.from_checkpoint(REPO_ROOT / "sample_data" / "segmenter.pt")
     rgb = np.random.default_rng(0).integers(0, 255, (480, 848, 3), dtype=np.uint8)
     depth = np.broadcast_to(np.linspace(4.0, 1.0, 480, dtype=np.float32)[:, None], (480, 848))
-    image = benchmark.pedantic(predictor.class_image, args=(rgb, depth, depth_guide), rounds=20, warmup_rounds=2)
+    args = (rgb, depth, depth_guide, PITCHED_UP, D455_COLOR.pinhole)
+    image = benchmark.pedantic(predictor.class_image, args=args, rounds=20, warmup_rounds=2)
     assert image.shape == (480, 848)
 
 
@@ -108,6 +113,15 @@ def test_dense_labels_of_a_sample_frame(benchmark, depth_guide: float) -> None:
         dense_class_image, args=(logits, shape, frame.depth, depth_guide), rounds=50, warmup_rounds=2
     )
     assert image.shape == shape
+
+
+def test_gravity_inputs_of_a_depth_grid(benchmark) -> None:
+    """A gravity-aware head's extra input per frame: heights and surface orientation of the lite model's 80x80
+    depth grid (preprocess.gravity_grid) of the receding floor above."""
+    depth = np.broadcast_to(np.linspace(4.0, 1.0, 480, dtype=np.float32)[:, None], (480, 848))
+    grid = depth_grid(depth, 320)
+    out = benchmark.pedantic(gravity_grid, args=(grid, PITCHED_UP, D455_COLOR.pinhole, (848, 480)), rounds=50)
+    assert out.shape == (GRAVITY_FEATURES, 80, 80)
 
 
 def test_depth_registered_to_color_848x480(benchmark) -> None:

@@ -49,7 +49,8 @@ def _iou(m: np.ndarray) -> np.ndarray:
 def test_split(model: Path, data: Path) -> None:
     predictor = Predictor.from_checkpoint(model)
     net, n = predictor.model, len(predictor.classes) + 1
-    ds = CocoSegmentation(data, "test", predictor.classes, predictor.cfg.input_size, depth=True)
+    gravity = predictor.cfg.semantic_head.gravity_inputs
+    ds = CocoSegmentation(data, "test", predictor.classes, predictor.cfg.input_size, depth=True, gravity=gravity)
     plain, flipped, oracle = (np.zeros((n, n), np.int64) for _ in range(3))
     for i in range(len(ds)):
         image, target, meta = ds[i]
@@ -111,9 +112,11 @@ def sample_people(model: Path, map_dir: Path | None) -> None:
     for frame in Source(SAMPLE).frames():
         truth_px = np.minimum(frame.ground_truth.class_image, 5)
         depth = color_depth(frame)
-        labels = predictor.class_image(frame.color, depth, 0.05)  # as build-map's model segmenter, guide 0.05
+        up, pinhole = None if frame.pose is None else frame.pose.up, frame.color_intrinsics.pinhole
+        labels = predictor.class_image(frame.color, depth, 0.05, up, pinhole)  # as build-map's segmenter, guide 0.05
         m_centre += _confusion(truth_px, labels, 6)
-        logits = predictor.model(to_tensor(frame.color, size), depth_tensor(depth, size))["segm"][0]
+        grid = depth_tensor(depth, size, predictor.cfg.semantic_head.gravity_inputs, up, pinhole)
+        logits = predictor.model(to_tensor(frame.color, size), grid)["segm"][0]
         m_nearest += _confusion(truth_px, _nearest_surface_labels(logits, depth, 0.05), 6)
         is_person = labels == person
         nearest = ndimage.minimum_filter(np.where(is_person & (depth > 0), depth, np.inf), size=15)

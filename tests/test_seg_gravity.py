@@ -20,11 +20,12 @@ from semcli.errors import InputError
 from semcli.geometry import RigidTransform
 from semcli.pipeline.pose import static_pose
 from semcli.segmentation.augment import GRAVITY_DROP, GRAVITY_TILT_DEG, corrupt_up
+from semcli.segmentation.checkpoint import save_checkpoint
 from semcli.segmentation.config import SemanticHeadConfig, load_model_config
 from semcli.segmentation.data import CocoSegmentation
-from semcli.segmentation.preprocess import GRAVITY_FEATURES, NORMAL_SPAN, gravity_grid, resize_mask
-from semcli.segmentation.semantic_head import DEPTH_CHANNELS, DenseSemanticHead
-from semcli.segmentation.trainer import TrainConfig, Trainer, with_semantic_head
+from semcli.segmentation.preprocess import GRAVITY_FEATURES, NORMAL_SPAN, depth_grid_size, gravity_grid, resize_mask
+from semcli.segmentation.semantic_head import DEPTH_CHANNELS, FIRST_DEPTH_CONV, DenseSemanticHead
+from semcli.segmentation.trainer import TrainConfig, Trainer, model_from_checkpoint, with_semantic_head
 from semcli.segmentation.yolact import build_model
 from semcli.synth.dataset import DatasetSpec, write_dataset
 
@@ -185,3 +186,26 @@ def test_gravity_inputs_need_depth_inputs_and_every_record_to_say_which_way_is_u
     ann.write_text(json.dumps(coco))
     with pytest.raises(InputError, match=r"instances_train\.json: image records without 'up' and 'pinhole'"):
         Trainer(TrainConfig.model_validate(config))
+
+
+def test_gravity_added_to_a_depth_aware_checkpoint_starts_as_its_head(tmp_path: Path) -> None:
+    """--gravity-inputs on a depth-aware --from keeps its head: the new channels enter through zero weights, so the
+    model's labels are the checkpoint's whatever the channels hold, and the weights that read them are trainable."""
+    torch.manual_seed(0)
+    cfg = with_semantic_head(load_model_config(str(write_tiny_model_config(tmp_path / "tiny.yaml"))), 1, True)
+    source = build_model(cfg, 4).eval()
+    ckpt = tmp_path / "aware.pt"
+    save_checkpoint(ckpt, {"model": source.state_dict(), "model_config": cfg.model_dump(), "classes": CLASSES})
+    model, aware = model_from_checkpoint(ckpt, CLASSES, frozen=True, gravity_inputs=True)
+    assert aware.semantic_head.gravity_inputs
+    size = cfg.input_size
+    g = depth_grid_size(size)
+    image, depth = torch.randn(1, 3, size, size), torch.rand(1, 1, g, g) + 1.0
+    with torch.no_grad():
+        expected = source(image, depth)["segm"]
+        got = model.eval()(image, torch.cat([depth, torch.randn(1, GRAVITY_FEATURES, g, g)], dim=1))["segm"]
+    torch.testing.assert_close(got, expected)
+    first = dict(model.named_parameters())[FIRST_DEPTH_CONV]
+    assert first.shape[1] == 4 + GRAVITY_FEATURES and not first[:, 4:].any()
+    fresh, _ = model_from_checkpoint(ckpt, CLASSES, frozen=True, semantic_channels=16)  # any other change: a fresh head
+    assert not torch.equal(dict(fresh.named_parameters())["semantic.classify.weight"], source.semantic.classify.weight)

@@ -53,7 +53,8 @@ GRAVITY_INPUTS = typer.Option(
     None,
     "--gravity-inputs/--no-gravity-inputs",
     help="With depth inputs, the head also reads which way is up (each image record's up vector and pinhole; "
-    "build-map gives it the frame's pose); other than the checkpoint's, a fresh semantic head.",
+    "build-map gives it the frame's pose). Added to a depth-aware checkpoint, its head is kept and reads them "
+    "through zero weights; other changes give a fresh semantic head.",
     show_default=False,
 )
 PAINT_CLASSES = typer.Option(

@@ -88,6 +88,19 @@ class DenseSemanticHead(nn.Module):
         return functional.interpolate(logits, scale_factor=2, mode="bilinear", align_corners=False)
 
 
+FIRST_DEPTH_CONV = "semantic.depth.0.weight"
+"""The model state key of the depth branch's first conv, the one that reads the input channels."""
+
+
+def with_gravity_channels(state: dict[str, Tensor]) -> dict[str, Tensor]:
+    """A depth-aware model's state with its depth branch's first conv reading GRAVITY_FEATURES more input channels
+    through zero weights: a gravity-aware head that starts as the checkpoint's head exactly, whatever the gravity
+    channels hold, so training it learns only what gravity adds."""
+    weight = state[FIRST_DEPTH_CONV]
+    zeros = weight.new_zeros((weight.shape[0], GRAVITY_FEATURES, *weight.shape[2:]))
+    return {**state, FIRST_DEPTH_CONV: torch.cat([weight, zeros], dim=1)}
+
+
 def class_targets(masks: Tensor, labels: Tensor, size: tuple[int, int]) -> Tensor:
     """(h, w) int64 class ids (0 background, label + 1) of one image's GT masks [N, S, S] at ``size``: where masks
     overlap the later one wins (the data set's annotation order; semantic.ground_truth_class_image sorts by id, the

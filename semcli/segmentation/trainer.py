@@ -47,6 +47,7 @@ from semcli.segmentation.data import (
 from semcli.segmentation.evaluation import evaluate, semantic_summary
 from semcli.segmentation.layout import PINHOLE_FIELD, UP_FIELD, depth_folder
 from semcli.segmentation.loss import YolactLoss, balanced_class_weights
+from semcli.segmentation.semantic_head import with_gravity_channels
 from semcli.segmentation.split import check_joined_leakage, check_leakage, manifest_of
 from semcli.segmentation.yolact import Yolact, build_model
 
@@ -87,7 +88,8 @@ class TrainConfig(BaseModel):
     other than the checkpoint's, a fresh head. None: the checkpoint's or model config's."""
     gravity_inputs: bool | None = None
     """With depth inputs, the head also reads which way is up (each image record's up vector and pinhole,
-    preprocess.gravity_grid); other than the checkpoint's, a fresh head. None: the checkpoint's or model config's."""
+    preprocess.gravity_grid); added to a depth-aware checkpoint's head, that head reading them through zero weights,
+    else other than the checkpoint's a fresh head. None: the checkpoint's or model config's."""
     trainable: Literal["all", "semantic"] = "all"
     """semantic: train only the semantic head on a trained model (--from), the rest frozen; best.pt by validation
     pixel accuracy of the class image (mean IoU with class_balance)."""
@@ -348,9 +350,10 @@ def model_from_checkpoint(
     gravity_inputs: bool | None = None,
 ) -> tuple[Yolact, ModelConfig]:
     """A model with a checkpoint's weights, its class-specific rows remapped onto classes (finetuning); with a
-    ``semantic_convs``, ``depth_inputs``, ``gravity_inputs`` or ``semantic_channels`` other than the checkpoint's, a
-    fresh semantic head
-    of that shape and every other weight from the checkpoint (InputError when the checkpoint lacks any of them).
+    ``semantic_convs``, ``depth_inputs`` or ``semantic_channels`` other than the checkpoint's, a fresh semantic head
+    of that shape and every other weight from the checkpoint (InputError when the checkpoint lacks any of them);
+    with only ``gravity_inputs`` added to a depth-aware head, that head reading the new channels through zero
+    weights (semantic_head.with_gravity_channels).
     ``frozen`` (all but the semantic head stays as loaded): remapped rows would stay random, so the classes must be
     the checkpoint's (else InputError)."""
     state = load_checkpoint(path)
@@ -362,8 +365,11 @@ def model_from_checkpoint(
     saved = model_config_from_dict(state["model_config"], str(path))
     cfg = with_semantic_head(saved, semantic_convs, depth_inputs, semantic_channels, gravity_inputs)
     model = build_model(cfg, len(state["classes"]))
+    gravity_added = saved.semantic_head.model_copy(update={"gravity_inputs": True}) == cfg.semantic_head
     if cfg is saved:
         model.load_state_dict(state["model"])
+    elif gravity_added and not saved.semantic_head.gravity_inputs:  # the same head reading more channels
+        model.load_state_dict(with_gravity_channels(state["model"]))
     else:
         kept = {k: v for k, v in state["model"].items() if not k.startswith("semantic.")}
         missing, unexpected = model.load_state_dict(kept, strict=False)
