@@ -89,6 +89,9 @@ segmenter:
     stairs_iou: 0.2
     mask_map: 0.01
     box_map: 0.02
+  real_bag:
+    stairs_share_max: 0.15
+    obstacle_share_min: 0.7
   demo_map:
     semantic_cell_accuracy: 0.855
     ground_iou: 0.8

@@ -71,3 +71,21 @@ fi
 from pathlib import Path
 from semcli.segmentation.checkpoint import export_weights
 print('exported epoch', export_weights(Path('$SEM/best.pt'), Path('$SEM/export.pt'))['epoch'], 'to $SEM/export.pt')"
+# Sixteenth session: that head given the gravity inputs (--gravity-inputs on a depth-aware checkpoint keeps its
+# weights; the new channels enter through zero weights) and trained on for a 5-epoch cosine at a quarter of the
+# learning rate (validation 93.16 against 92.95%). Its best validation epoch is the shipped model:
+#   cp runs/semantic_gravity128/export.pt sample_data/segmenter.pt
+GRAV=runs/semantic_gravity128 GRAV_EPOCHS=5
+if [ "$(RUN=$GRAV done_epochs)" -lt "$GRAV_EPOCHS" ]; then
+  if [ ! -f "$GRAV/last.pt" ]; then
+    "$SEMCLI" train --data runs/wide3500 --add-data runs/basic1000 --add-data runs/basic800b --out "$GRAV" --no-augment \
+      --from "$SEM/export.pt" --gravity-inputs --paint-classes "" --trainable semantic --epochs "$GRAV_EPOCHS" \
+      --batch-size 16 --optimizer adamw --lr 0.0005 --warmup-iters 50 --threads 2
+  else
+    "$SEMCLI" train --data runs/wide3500 --out "$GRAV" --resume
+  fi
+fi
+"$PY" -c "
+from pathlib import Path
+from semcli.segmentation.checkpoint import export_weights
+print('exported epoch', export_weights(Path('$GRAV/best.pt'), Path('$GRAV/export.pt'))['epoch'], 'to $GRAV/export.pt')"

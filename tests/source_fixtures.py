@@ -3,6 +3,7 @@ went into it (the independent expectation), and the same messages re-written int
 
 from __future__ import annotations
 
+import re
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -179,3 +180,11 @@ def write_ros1(path: Path, written: Written, *, stray_bytes: bytes = b"") -> Non
                 conns[topic] = w.add_connection(topic, typ, typestore=noetic)
             data = bytes(store.cdr_to_ros1(store.serialize_cdr(msg, typ), typ))
             w.write(conns[topic], t, data + (stray_bytes if typ == m.IMAGE else b""))
+
+
+def readme_bag_pose(repo_root: Path) -> dict[str, float]:
+    """The static pose (height, pitch_deg, roll_deg) of the README's build-map command for the shared D435 bag."""
+    text = (repo_root / "README.md").read_text()
+    command = re.search(r"build-map \.\./shared/data/realsense/single_depth_color_640x480\.bag[^\n]*\n[^\n]*", text)
+    assert command is not None, "the README's bag example is missing"
+    return {k: float(v) for k, v in re.findall(r"pose\.(\w+)=(-?[\d.]+)", command.group(0))}

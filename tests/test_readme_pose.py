@@ -8,22 +8,15 @@ normals must be horizontal in the map frame (scipy builds the rotation from the 
 from __future__ import annotations
 
 import math
-import re
 from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+from source_fixtures import readme_bag_pose
 
 from semcli.session.frames import open_source
 
 BODY_OPTICAL = np.column_stack([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
-
-
-def _readme_pose(repo_root: Path) -> dict[str, float]:
-    text = (repo_root / "README.md").read_text()
-    command = re.search(r"build-map \.\./shared/data/realsense/single_depth_color_640x480\.bag[^\n]*\n[^\n]*", text)
-    assert command is not None, "the README's bag example is missing"
-    return {k: float(v) for k, v in re.findall(r"pose\.(\w+)=(-?[\d.]+)", command.group(0))}
 
 
 def _wall_normal(points: np.ndarray) -> np.ndarray:
@@ -38,7 +31,7 @@ def _wall_normal(points: np.ndarray) -> np.ndarray:
 
 
 def test_the_readme_static_pose_levels_the_bag_s_walls(realsense_bag: Path, repo_root: Path) -> None:
-    pose = _readme_pose(repo_root)
+    pose = readme_bag_pose(repo_root)
     assert set(pose) == {"height", "pitch_deg", "roll_deg"}
     with open_source(realsense_bag) as source:
         frame = next(iter(source.frames()))

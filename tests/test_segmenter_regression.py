@@ -1,7 +1,8 @@
 """Users' regression run for the shipped segmenter (issue 8): the quality bars of configs/targets.yaml `segmenter`,
 measured on a test set regenerated from a seed whose scenes were never in training (enough images that a bar is
 stable), on the sample session's map, which `make demo` builds with this checkpoint, and on the maps of sessions
-rendered with seeds and stair sizes never used in training (one of them recorded with raw, unregistered depth)."""
+rendered with seeds and stair sizes never used in training (one of them recorded with raw, unregistered depth), and
+on the real D435 bag of the shared data (a wall corner: no cell is floor or stairs)."""
 
 from __future__ import annotations
 
@@ -12,8 +13,9 @@ from typing import Any
 import numpy as np
 import pytest
 import yaml
-from source_fixtures import semcli_exit
+from source_fixtures import readme_bag_pose, semcli_exit
 
+from semcli.classes import SemanticClass
 from semcli.config import REPO_ROOT
 
 TARGETS = yaml.safe_load((REPO_ROOT / "configs" / "targets.yaml").read_text())["segmenter"]
@@ -82,3 +84,19 @@ def test_maps_of_unseen_sessions_find_the_staircase_and_beat_calling_everything_
     all_ground = float(np.mean(layers["ground_truth_classes"][scored] == 1))
     assert accuracy["iou"]["stairs"] >= UNSEEN["stairs_iou"]
     assert accuracy["semantic_accuracy"] > all_ground, (accuracy["semantic_accuracy"], all_ground)
+
+
+def test_the_real_bag_s_walls_are_not_mapped_as_stairs(realsense_bag: Path, repo_root: Path, tmp_path: Path) -> None:
+    """The README's bag command: the camera looks at a wall corner (0.35 and 1.83 m, no floor), so every cell should
+    be obstacle; a wall mapped as stairs would send a robot up it."""
+    bars = TARGETS["real_bag"]
+    pose = [arg for k, v in readme_bag_pose(repo_root).items() for arg in ("--set", f"pose.{k}={v}")]
+    out = tmp_path / "bag"
+    argv = [str(realsense_bag), "--model", CHECKPOINT, "--pose", "static", *pose, "--out", str(out)]
+    assert semcli_exit("build-map", *argv) == 0
+    classes = np.load(out / "map.npz")["classes"]
+    observed = classes[classes != 255]
+    assert observed.size > 500
+    shares = {c.name: float(np.mean(observed == c)) for c in (SemanticClass.STAIRS, SemanticClass.OBSTACLE)}
+    assert shares["STAIRS"] <= bars["stairs_share_max"], shares
+    assert shares["OBSTACLE"] >= bars["obstacle_share_min"], shares
