@@ -43,19 +43,19 @@ noisy_session:                    # mapped with --set fusion.registration=true (
 
 # The shipped segmenter (issue 8), checked by tests/test_segmenter_regression.py. Issue 8's targets met (README,
 # "Segmentation"; the depth-aware head since the thirteenth session, on a 16-epoch schedule since the fourteenth,
-# 128 channels wide since the fifteenth):
-# `make demo` semantic cell accuracy >= 90% (95.3%), ground IoU >= 90% (94.9%) and stairs IoU >= 85% (95.9%; the
+# 128 channels wide since the fifteenth, reading the pose's gravity since the sixteenth):
+# `make demo` semantic cell accuracy >= 90% (95.2%), ground IoU >= 90% (94.8%) and stairs IoU >= 85% (96.1%; the
 # RGB head before it 94.4 / 93.9 / 90.8%, and a
 # replay of that one's training on another machine 74.8% stairs IoU: sample_data/README.md), the seed-11 session
-# >= 85% (94.7%). Not met: person/door >= 50% (18.8 / 0%; with the recorded labels the map's person IoU is 40.9%:
+# >= 85% (94.7%). Not met: person/door >= 50% (20.6 / 0%; with the recorded labels the map's person IoU is 40.9%:
 # the bar is beyond the fusion, not only the segmenter); the test split's mask mAP >= 35% (8.5%), AP50 >= 65%
-# (17.1%), per-pixel semantic accuracy >= 92% (90.9%; sample_data/README.md records where the training runs stand). The
+# (17.1%), per-pixel semantic accuracy >= 92% (91.3%; sample_data/README.md records where the training runs stand). The
 # bars below are not the measured figures minus a margin: each says what a map user relies on, against references
 # that do not come from the model:
 # - unseen_scenes: `semcli synth --dataset D --seed 7 --split 0,0,60` (wide domain, scenes never in training,
 #   which used seed 2), `semcli eval --model sample_data/segmenter.pt --data D --split test`. Labelling every
 #   pixel ground scores pixel accuracy 0.485 and ground IoU 0.485 there (README, "Segmentation", gives the
-#   command): the bars ask a clear margin over that (pixel accuracy 0.65; measured 0.937, the RGB head 0.807).
+#   command): the bars ask a clear margin over that (pixel accuracy 0.65; measured 0.941, the RGB head 0.807).
 #   Mask/box mAP bars only say "detects instances at all" (an untrained model scores 0); stairs IoU >= 0.2 says
 #   "labels a good part of the stairs" (a floor finder, as every model before the fifth session's, scores 0).
 # - demo_map: `semcli build-map` on the sample session (make demo), scored against its ground-truth class grid.
@@ -89,7 +89,8 @@ segmenter:
     stairs_iou: 0.2
     mask_map: 0.01
     box_map: 0.02
-  real_bag:
+  real_bag:  # the README's bag command; a wall corner, every cell should be obstacle: a wall mapped as stairs would
+    # send a robot up it. Measured 8.8% stairs, 78.0% obstacle; the heads without gravity 17-19% / 68-73%.
     stairs_share_max: 0.15
     obstacle_share_min: 0.7
   demo_map:
