@@ -18,8 +18,9 @@ RUN=runs/shipped
 # the data sets hold each image's depth (depth/) since the thirteenth session; a folder made before lacks it and is
 # rendered again (same seed, the same images and labels byte for byte, and the depth beside them), as is one whose
 # rendering stopped (a split's annotation file is written after its last depth image)
-rendered() {  # rendered DIR SPLIT: the split is complete, depth included
-  [ -d "$1/depth/$2" ] && [ "$1/annotations/instances_$2.json" -nt "$1/depth/$2" ]
+rendered() {  # rendered DIR SPLIT: the split is complete, depth and the records' up vectors (sixteenth session) included
+  [ -d "$1/depth/$2" ] && [ "$1/annotations/instances_$2.json" -nt "$1/depth/$2" ] &&
+    grep -q '"pinhole"' "$1/annotations/instances_$2.json"
 }
 if ! rendered runs/wide3500 test; then
   "$SEMCLI" synth --dataset runs/wide3500 --seed 2 --split 3200,150,150

@@ -17,13 +17,20 @@ from seg_shapes import write_tiny_model_config
 
 from semcli.classes import SemanticClass
 from semcli.errors import InputError
-from semcli.geometry import RigidTransform
+from semcli.geometry import CameraIntrinsics, RigidTransform
 from semcli.pipeline.pose import static_pose
 from semcli.segmentation.augment import GRAVITY_DROP, GRAVITY_TILT_DEG, corrupt_up
 from semcli.segmentation.checkpoint import save_checkpoint
 from semcli.segmentation.config import SemanticHeadConfig, load_model_config
 from semcli.segmentation.data import CocoSegmentation
-from semcli.segmentation.preprocess import GRAVITY_FEATURES, NORMAL_SPAN, depth_grid_size, gravity_grid, resize_mask
+from semcli.segmentation.preprocess import (
+    GRAVITY_FEATURES,
+    NORMAL_SPAN,
+    depth_grid,
+    depth_grid_size,
+    gravity_grid,
+    resize_mask,
+)
 from semcli.segmentation.semantic_head import DEPTH_CHANNELS, FIRST_DEPTH_CONV, DenseSemanticHead
 from semcli.segmentation.trainer import TrainConfig, Trainer, model_from_checkpoint, with_semantic_head
 from semcli.segmentation.yolact import build_model
@@ -100,10 +107,30 @@ def test_riser_ahead_is_vertical_and_its_cells_have_their_map_height() -> None:
     np.testing.assert_allclose(out[2][whole_floor], 1.0, atol=1e-5)
 
 
+def test_a_floor_rendered_per_pixel_and_averaged_onto_the_grid_is_level_at_minus_the_camera_height() -> None:
+    """The whole path of a frame: a D455-like camera's per-pixel floor depth (CameraIntrinsics' own rays, pixel
+    centres at integers) averaged onto the lite model's 80x80 grid by depth_grid, then gravity_grid: a half-cell
+    slip of the grid's pixel coordinates would tilt the floor and shift its height by centimetres."""
+    k = CameraIntrinsics.from_hfov(424, 240, 90.0)
+    pose = static_pose(0.6, math.radians(30.0), math.radians(4.0))
+    rays = k.pixel_rays() @ pose.rotation.T  # (H, W, 3) map-frame rays of unit depth
+    depth = np.where(rays[..., 2] < -1e-6, -0.6 / np.minimum(rays[..., 2], -1e-6), 0.0).astype(np.float32)
+    depth[depth > 6.0] = 0.0  # the far floor, where a cell's mean depth no longer stands for its centre's
+    grid = depth_grid(depth, 320)
+    out = gravity_grid(grid, pose.up, k.pinhole, (k.width, k.height))
+    near = (grid > 0) & (grid < 3.0)
+    assert near.sum() > 2000
+    np.testing.assert_allclose(out[1][near], -0.6, atol=0.003)
+    level = _whole(near)
+    assert np.percentile(out[2][level], 1) > 0.9995
+
+
 def test_without_up_or_pinhole_every_channel_is_zero() -> None:
     depth = np.full((G, G), 2.0, np.float32)
     assert not gravity_grid(depth, None, PINHOLE, (WIDTH, HEIGHT)).any()
     assert not gravity_grid(depth, np.array([0.0, -1.0, 0.0]), None, (WIDTH, HEIGHT)).any()
+    assert not gravity_grid(depth, np.array([np.nan, -1.0, 0.0]), PINHOLE, (WIDTH, HEIGHT)).any()
+    assert not gravity_grid(depth, np.zeros(3), PINHOLE, (WIDTH, HEIGHT)).any()
 
 
 def test_corrupt_up_withholds_a_share_and_tilts_the_rest_by_the_imu_error() -> None:

@@ -12,7 +12,7 @@ from map_scenes import StepScene
 from semcli.classes import SemanticClass
 from semcli.config import load_build_map_config
 from semcli.frame import Frame
-from semcli.geometry import CameraIntrinsics
+from semcli.geometry import CameraIntrinsics, RigidTransform
 from semcli.pipeline.report import build_report
 from semcli.pipeline.run import run_pipeline
 from semcli.pipeline.segment import RecordedSegmenter
@@ -34,7 +34,7 @@ def _frames() -> list[Frame]:
     return [replace(frame, index=0), replace(frame, index=1), replace(frame, index=2, ground_truth=None)]
 
 
-def _all_ground(frame: Frame) -> np.ndarray:
+def _all_ground(frame: Frame, pose: RigidTransform | None = None) -> np.ndarray:
     """A 'model' that calls every pixel ground: right exactly where the recorded labels say ground."""
     return np.full(frame.depth.shape, SemanticClass.GROUND, np.uint8)
 

@@ -106,10 +106,12 @@ def gravity_grid(
     with the pinhole (fx, fy, cx, cy)) and ``up``, the unit vector against gravity in the camera frame: where a
     cell's depth is known, its height along up relative to the camera, and how horizontal its surface is (|n · up|
     of the normal of the points NORMAL_SPAN cells either side; floors and treads 1, risers, walls and doors 0).
-    All zeros where ``up`` or ``pinhole`` is None (no pose): the head then reads the depth alone."""
+    All zeros where ``up`` or ``pinhole`` is None (no pose) or ``up`` is not a finite non-zero vector: the head then
+    reads the depth alone. A normal whose points span an occlusion edge mixes two surfaces (known, its value
+    arbitrary), in training as at inference."""
     g = grid.shape[0]
     out = np.zeros((GRAVITY_FEATURES, g, g), np.float32)
-    if up is None or pinhole is None:
+    if up is None or pinhole is None or not (np.isfinite(up).all() and np.linalg.norm(up) > 0):
         return out
     fx, fy, cx, cy = (float(c) for c in pinhole)
     width, height = image_size

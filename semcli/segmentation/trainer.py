@@ -288,6 +288,8 @@ def with_semantic_head(
         ("gravity_inputs", gravity_inputs),
     )
     update = {k: v for k, v in given if v is not None}
+    if depth_inputs is False and gravity_inputs is None:  # the gravity channels ride on the depth input
+        update["gravity_inputs"] = False
     if all(getattr(cfg.semantic_head, k) == v for k, v in update.items()):
         return cfg
     try:

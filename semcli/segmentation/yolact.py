@@ -94,8 +94,8 @@ def _remap_conv(old: nn.Conv2d, groups: int, sources: list[int | None]) -> nn.Co
 class Yolact(nn.Module):
     """The full network; ``forward`` returns loc [B, A, 4], conf [B, A, C+1], coef [B, A, k], proto [B, h, w, k],
     priors [A, 4] and ``segm``: the auxiliary head's per-class logits at P3 in training only, or the dense head's
-    C+1 logits at stride 4 always; ``depth`` [B, 1, g, g] (g = preprocess.depth_grid_size(S); depth_tensor)
-    reaches a depth-aware dense head and nothing else."""
+    C+1 logits at stride 4 always; ``depth`` [B, 1, g, g] (g = preprocess.depth_grid_size(S); depth_tensor), with
+    a gravity-aware head [B, 1 + GRAVITY_FEATURES, g, g], reaches a depth-aware dense head and nothing else."""
 
     def __init__(self, cfg: ModelConfig, num_classes: int) -> None:
         super().__init__()
