@@ -195,6 +195,8 @@ def test_gravity_inputs_need_depth_inputs_and_every_record_to_say_which_way_is_u
     lite = load_model_config("yolact_res2net_lite")
     with pytest.raises(InputError, match=r"^--gravity-inputs: .*they need depth_inputs"):
         with_semantic_head(lite, 1, False, None, True)
+    aware_cfg = with_semantic_head(lite, 1, True, None, True)
+    assert not with_semantic_head(aware_cfg, None, False).semantic_head.gravity_inputs  # --no-depth-inputs drops both
     depth_only, aware = (
         build_model(with_semantic_head(lite, 1, True), 4),
         build_model(with_semantic_head(lite, 1, True, None, True), 4),
