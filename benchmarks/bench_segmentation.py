@@ -95,7 +95,7 @@ def test_shipped_class_image_848x480(benchmark, depth_guide: float) -> None:
     predictor = Predictor.from_checkpoint(REPO_ROOT / "sample_data" / "segmenter.pt")
     rgb = np.random.default_rng(0).integers(0, 255, (480, 848, 3), dtype=np.uint8)
     depth = np.broadcast_to(np.linspace(4.0, 1.0, 480, dtype=np.float32)[:, None], (480, 848))
-    args = (rgb, depth, depth_guide, PITCHED_UP, D455_COLOR.pinhole)
+    args = (rgb, depth, depth_guide, PITCHED_UP, D455_COLOR)
     image = benchmark.pedantic(predictor.class_image, args=args, rounds=20, warmup_rounds=2)
     assert image.shape == (480, 848)
 
@@ -120,7 +120,7 @@ def test_gravity_inputs_of_a_depth_grid(benchmark) -> None:
     depth grid (preprocess.gravity_grid) of the receding floor above."""
     depth = np.broadcast_to(np.linspace(4.0, 1.0, 480, dtype=np.float32)[:, None], (480, 848))
     grid = depth_grid(depth, 320)
-    out = benchmark.pedantic(gravity_grid, args=(grid, PITCHED_UP, D455_COLOR.pinhole, (848, 480)), rounds=50)
+    out = benchmark.pedantic(gravity_grid, args=(grid, PITCHED_UP, D455_COLOR), rounds=50)
     assert out.shape == (GRAVITY_FEATURES, 80, 80)
 
 

@@ -112,10 +112,12 @@ def sample_people(model: Path, map_dir: Path | None) -> None:
     for frame in Source(SAMPLE).frames():
         truth_px = np.minimum(frame.ground_truth.class_image, 5)
         depth = color_depth(frame)
-        up, pinhole = None if frame.pose is None else frame.pose.up, frame.color_intrinsics.pinhole
-        labels = predictor.class_image(frame.color, depth, 0.05, up, pinhole)  # as build-map's segmenter, guide 0.05
+        up = None if frame.pose is None else frame.pose.up
+        labels = predictor.class_image(
+            frame.color, depth, 0.05, up, frame.color_intrinsics
+        )  # as build-map's segmenter, guide 0.05
         m_centre += _confusion(truth_px, labels, 6)
-        grid = depth_tensor(depth, size, predictor.cfg.semantic_head.gravity_inputs, up, pinhole)
+        grid = depth_tensor(depth, size, predictor.cfg.semantic_head.gravity_inputs, up, frame.color_intrinsics)
         logits = predictor.model(to_tensor(frame.color, size), grid)["segm"][0]
         m_nearest += _confusion(truth_px, _nearest_surface_labels(logits, depth, 0.05), 6)
         is_person = labels == person

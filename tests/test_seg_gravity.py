@@ -38,12 +38,12 @@ from semcli.synth.dataset import DatasetSpec, write_dataset
 
 CLASSES = ["ground", "stairs", "person", "door"]
 G, WIDTH, HEIGHT = 48, 96, 72
-PINHOLE = (70.0, 70.0, 47.5, 35.5)
+CAMERA = CameraIntrinsics(WIDTH, HEIGHT, 70.0, 70.0, 47.5, 35.5)
 
 
 def _cell_rays() -> np.ndarray:
     """(G, G, 3) camera-frame rays (z = 1) through the grid's cell centres, the image stretched to the grid."""
-    fx, fy, cx, cy = PINHOLE
+    fx, fy, cx, cy = CAMERA.fx, CAMERA.fy, CAMERA.cx, CAMERA.cy
     centres = np.arange(G) + 0.5
     u, v = centres * WIDTH / G - 0.5, centres * HEIGHT / G - 0.5
     x, y = np.meshgrid((u - cx) / fx, (v - cy) / fy)
@@ -64,7 +64,7 @@ def test_floor_seen_from_a_pitched_rolled_camera_is_level_at_minus_its_height() 
     depth = _plane_depth(pose, np.array([0.0, 0.0, 1.0]), 0.0)
     known = depth > 0
     assert 0.3 < known.mean() < 0.9  # the horizon crosses the view
-    out = gravity_grid(depth, pose.up, PINHOLE, (WIDTH, HEIGHT))
+    out = gravity_grid(depth, pose.up, CAMERA)
     assert out.shape == (GRAVITY_FEATURES, G, G)
     np.testing.assert_array_equal(out[0], known)
     np.testing.assert_allclose(out[1][known], -0.8, atol=1e-5)
@@ -96,7 +96,7 @@ def test_riser_ahead_is_vertical_and_its_cells_have_their_map_height() -> None:
     floor = _plane_depth(pose, np.array([0.0, 0.0, 1.0]), 0.0)
     wall = _plane_depth(pose, ahead, 2.0 + pose.translation @ ahead)
     depth = np.where((wall > 0) & ((floor == 0) | (wall < floor)), wall, floor)
-    out = gravity_grid(depth, pose.up, PINHOLE, (WIDTH, HEIGHT))
+    out = gravity_grid(depth, pose.up, CAMERA)
     points = _cell_rays() * depth[..., None] @ pose.rotation.T + pose.translation  # map-frame points
     np.testing.assert_allclose(out[1][depth > 0], points[depth > 0][:, 2] - 0.5, atol=1e-5)
     on_wall = (depth == wall) & (depth > 0)
@@ -117,7 +117,7 @@ def test_a_floor_rendered_per_pixel_and_averaged_onto_the_grid_is_level_at_minus
     depth = np.where(rays[..., 2] < -1e-6, -0.6 / np.minimum(rays[..., 2], -1e-6), 0.0).astype(np.float32)
     depth[depth > 6.0] = 0.0  # the far floor, where a cell's mean depth no longer stands for its centre's
     grid = depth_grid(depth, 320)
-    out = gravity_grid(grid, pose.up, k.pinhole, (k.width, k.height))
+    out = gravity_grid(grid, pose.up, k)
     near = (grid > 0) & (grid < 3.0)
     assert near.sum() > 2000
     np.testing.assert_allclose(out[1][near], -0.6, atol=0.003)
@@ -125,12 +125,12 @@ def test_a_floor_rendered_per_pixel_and_averaged_onto_the_grid_is_level_at_minus
     assert np.percentile(out[2][level], 1) > 0.9995
 
 
-def test_without_up_or_pinhole_every_channel_is_zero() -> None:
+def test_without_up_or_camera_every_channel_is_zero() -> None:
     depth = np.full((G, G), 2.0, np.float32)
-    assert not gravity_grid(depth, None, PINHOLE, (WIDTH, HEIGHT)).any()
-    assert not gravity_grid(depth, np.array([0.0, -1.0, 0.0]), None, (WIDTH, HEIGHT)).any()
-    assert not gravity_grid(depth, np.array([np.nan, -1.0, 0.0]), PINHOLE, (WIDTH, HEIGHT)).any()
-    assert not gravity_grid(depth, np.zeros(3), PINHOLE, (WIDTH, HEIGHT)).any()
+    assert not gravity_grid(depth, None, CAMERA).any()
+    assert not gravity_grid(depth, np.array([0.0, -1.0, 0.0]), None).any()
+    assert not gravity_grid(depth, np.array([np.nan, -1.0, 0.0]), CAMERA).any()
+    assert not gravity_grid(depth, np.zeros(3), CAMERA).any()
 
 
 def test_corrupt_up_withholds_a_share_and_tilts_the_rest_by_the_imu_error() -> None:

@@ -62,10 +62,10 @@ def test_model_segmenter_maps_checkpoint_classes_by_name(tmp_path: Path, monkeyp
             depth: np.ndarray | None,
             depth_guide: float,
             up: np.ndarray | None,
-            pinhole: np.ndarray,
+            camera: CameraIntrinsics,
         ) -> np.ndarray:
             calls["guide"] = (depth, depth_guide)
-            calls["gravity"] = (up, pinhole)
+            calls["gravity"] = (up, camera)
             return np.array([[0, 1, 2], [3, 1, 0]], np.uint8)
 
     module = types.ModuleType("semcli.segmentation.predictor")
@@ -93,4 +93,4 @@ def test_model_segmenter_maps_checkpoint_classes_by_name(tmp_path: Path, monkeyp
     pitched = RigidTransform(np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]), np.zeros(3))
     plain(frame, pitched)  # the optical axis along the map's +y, the image's y axis down: up is -y in the camera
     np.testing.assert_array_equal(calls["gravity"][0], [0.0, -1.0, 0.0])
-    np.testing.assert_array_equal(calls["gravity"][1], [1.0, 1.0, 1.0, 0.5])
+    assert calls["gravity"][1] is frame.color_intrinsics

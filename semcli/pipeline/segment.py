@@ -67,7 +67,7 @@ class ModelSegmenter:
             raise InputError(f"frame {frame.index} has no color image; the model segmenter needs color")
         depth = color_depth(frame) if self._reads_depth else None
         up = None if pose is None else pose.up
-        labels = self._predictor.class_image(frame.color, depth, self.depth_guide, up, frame.color_intrinsics.pinhole)
+        labels = self._predictor.class_image(frame.color, depth, self.depth_guide, up, frame.color_intrinsics)
         return self._lut[labels]
 
 

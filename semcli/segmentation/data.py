@@ -25,9 +25,10 @@ from pycocotools.coco import COCO
 from torch.utils.data import ConcatDataset, Dataset
 
 from semcli.errors import InputError
+from semcli.geometry import CameraIntrinsics
 from semcli.segmentation.augment import Sample, augment, corrupt_depth, corrupt_up, resize
 from semcli.segmentation.layout import PINHOLE_FIELD, UP_FIELD, depth_file, depth_folder
-from semcli.segmentation.preprocess import MEAN, depth_grid, depth_grid_size, gravity_grid, to_tensor
+from semcli.segmentation.preprocess import MEAN, depth_grid, depth_grid_size, depth_input, to_tensor
 from semcli.session.folders import load_depth_mm
 
 
@@ -146,7 +147,7 @@ class CocoSegmentation(Dataset):
     target is dict(boxes (N,4) x1y1x2y2 normalised, labels (N,) int64 class index, masks (N,S,S) float), with
     ``depth`` also depth (1, g, g) metres (preprocess.depth_grid; zeros where the set has no depth folder), an
     input of a depth-aware head rather than a target, and with ``gravity`` the image record's up vector and pinhole
-    turned into preprocess.gravity_grid's channels after it (zeros for a record without them); meta is
+    turned into preprocess.depth_input's gravity channels after it (zeros for a record without them); meta is
     dict(image_id, height, width). Training samples are augmented with a generator seeded by (seed, epoch, index),
     so a run is reproducible and a resumed run sees the same samples; ``depth_noise`` corrupts the depth grid and
     the up vector likewise (augment.corrupt_depth, corrupt_up), augmented or not.
@@ -240,14 +241,16 @@ class CocoSegmentation(Dataset):
         grid = np.zeros((g, g), np.float32) if depth is None else depth_grid(depth, self.input_size)
         if self.depth_noise and depth is not None:
             grid = corrupt_depth(grid, np.random.default_rng([self.seed, self.epoch, index, 1]))
-        if not self.gravity:
-            return torch.from_numpy(grid)[None]
         info = self.coco.imgs[self.image_ids[index]]
-        up = np.asarray(info[UP_FIELD], np.float64) if UP_FIELD in info and PINHOLE_FIELD in info else None
-        if self.depth_noise and up is not None:
-            up = corrupt_up(up, np.random.default_rng([self.seed, self.epoch, index, 2]))
-        features = gravity_grid(grid, up, info.get(PINHOLE_FIELD), (shape[1], shape[0]))
-        return torch.from_numpy(np.concatenate([grid[None], features]))
+        up, camera = None, None
+        if self.gravity and UP_FIELD in info and PINHOLE_FIELD in info:
+            up, camera = (
+                np.asarray(info[UP_FIELD], np.float64),
+                CameraIntrinsics(shape[1], shape[0], *info[PINHOLE_FIELD]),
+            )
+            if self.depth_noise:
+                up = corrupt_up(up, np.random.default_rng([self.seed, self.epoch, index, 2]))
+        return torch.from_numpy(depth_input(grid, self.gravity, up, camera))
 
     def __getitem__(self, index: int) -> tuple[torch.Tensor, dict[str, torch.Tensor], dict[str, int]]:
         rgb, sample = self.load(index)

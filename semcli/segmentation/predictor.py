@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from semcli.errors import InputError, first_line
+from semcli.geometry import CameraIntrinsics
 from semcli.segmentation.checkpoint import load_checkpoint
 from semcli.segmentation.config import ModelConfig, model_config_from_dict
 from semcli.segmentation.postprocess import Detections, postprocess
@@ -91,14 +92,14 @@ class Predictor:
         labels: list[int] | None = None,
         depth: np.ndarray | None = None,
         up: np.ndarray | None = None,
-        pinhole: Sequence[float] | None = None,
+        camera: CameraIntrinsics | None = None,
     ) -> tuple[dict[str, torch.Tensor], Detections]:
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
             raise InputError(f"predictor: expected an (H, W, 3) uint8 RGB image, got {rgb.shape} {rgb.dtype}")
         grid = None
         head = self.cfg.semantic_head
         if head.depth_inputs and depth is not None and depth.shape == rgb.shape[:2]:
-            grid = depth_tensor(depth, self.cfg.input_size, head.gravity_inputs, up, pinhole).to(self.device)
+            grid = depth_tensor(depth, self.cfg.input_size, head.gravity_inputs, up, camera).to(self.device)
         with torch.inference_mode():
             preds = self.model(to_tensor(rgb, self.cfg.input_size).to(self.device), grid)
             dets = postprocess(preds, [rgb.shape[:2]], score_threshold=self.score_threshold, labels=labels)[0]
@@ -114,11 +115,11 @@ class Predictor:
         depth: np.ndarray | None = None,
         depth_guide: float = 0.0,
         up: np.ndarray | None = None,
-        pinhole: Sequence[float] | None = None,
+        camera: CameraIntrinsics | None = None,
     ) -> np.ndarray:
         """(H, W) uint8 per-pixel class: index in ``classes`` + 1, 0 background (see ``class_image``; ``depth``: (H, W)
-        metres aligned to ``rgb``, the guide and, for a depth-aware head, its input; ``up`` in the camera frame and
-        ``rgb``'s ``pinhole``, a gravity-aware head's other input); masks are made only for the classes it paints."""
-        preds, dets = self._infer(rgb, painted_labels(self.cfg, self.classes), depth, up, pinhole)
+        metres aligned to ``rgb``, the guide and, for a depth-aware head, its input; ``up`` in the frame of ``rgb``'s
+        ``camera``, a gravity-aware head's other input); masks are made only for the classes it paints."""
+        preds, dets = self._infer(rgb, painted_labels(self.cfg, self.classes), depth, up, camera)
         with torch.inference_mode():
             return class_image(preds, dets, rgb.shape[:2], self.cfg, self.classes, depth, depth_guide)

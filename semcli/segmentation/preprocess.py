@@ -4,12 +4,13 @@ input size, ImageNet normalisation."""
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 
 import cv2
 import numpy as np
 import torch
 from torch import Tensor
+
+from semcli.geometry import CameraIntrinsics
 
 MEAN = (123.675, 116.28, 103.53)
 """ImageNet per-channel mean, RGB order, on the 0..255 scale."""
@@ -77,16 +78,19 @@ def depth_tensor(
     input_size: int,
     gravity: bool = False,
     up: np.ndarray | None = None,
-    pinhole: Sequence[float] | None = None,
+    camera: CameraIntrinsics | None = None,
 ) -> Tensor:
-    """depth_grid as the [1, 1, g, g] tensor a depth-aware model takes beside to_tensor's image; with ``gravity``
-    (a gravity-aware head) [1, 1 + GRAVITY_FEATURES, g, g], gravity_grid's channels of ``up`` and the image's
-    ``pinhole`` after the depth."""
-    grid = depth_grid(depth, input_size)
+    """depth_grid as the [1, C, g, g] tensor a depth-aware model takes beside to_tensor's image (depth_input's
+    channels of ``up`` and the image's ``camera``)."""
+    return torch.from_numpy(depth_input(depth_grid(depth, input_size), gravity, up, camera))[None]
+
+
+def depth_input(grid: np.ndarray, gravity: bool, up: np.ndarray | None, camera: CameraIntrinsics | None) -> np.ndarray:
+    """A depth grid as a depth-aware head's (1, g, g) input; with ``gravity`` (a gravity-aware head)
+    (1 + GRAVITY_FEATURES, g, g), gravity_grid's channels after the depth."""
     if not gravity:
-        return torch.from_numpy(grid)[None, None]
-    features = gravity_grid(grid, up, pinhole, (depth.shape[1], depth.shape[0]))
-    return torch.from_numpy(np.concatenate([grid[None], features]))[None]
+        return grid[None]
+    return np.concatenate([grid[None], gravity_grid(grid, up, camera)])
 
 
 GRAVITY_FEATURES = 4
@@ -99,26 +103,21 @@ HEIGHT_LIMIT = 3.0
 """Heights above the camera are clamped to ±HEIGHT_LIMIT m (the head sees a room, not a building)."""
 
 
-def gravity_grid(
-    grid: np.ndarray, up: np.ndarray | None, pinhole: Sequence[float] | None, image_size: tuple[int, int]
-) -> np.ndarray:
-    """(GRAVITY_FEATURES, g, g) float32 from a depth grid (depth_grid of an image of ``image_size`` (W, H) pixels
-    with the pinhole (fx, fy, cx, cy)) and ``up``, the unit vector against gravity in the camera frame: where a
-    cell's depth is known, its height along up relative to the camera, and how horizontal its surface is (|n · up|
-    of the normal of the points NORMAL_SPAN cells either side; floors and treads 1, risers, walls and doors 0).
-    All zeros where ``up`` or ``pinhole`` is None (no pose) or ``up`` is not a finite non-zero vector: the head then
-    reads the depth alone. A normal whose points span an occlusion edge mixes two surfaces (known, its value
-    arbitrary), in training as at inference."""
+def gravity_grid(grid: np.ndarray, up: np.ndarray | None, camera: CameraIntrinsics | None) -> np.ndarray:
+    """(GRAVITY_FEATURES, g, g) float32 from a depth grid (depth_grid of an image seen by ``camera``) and ``up``,
+    the unit vector against gravity in the camera frame: where a cell's depth is known, its height along up relative
+    to the camera, and how horizontal its surface is (|n · up| of the normal of the points NORMAL_SPAN cells either
+    side; floors and treads 1, risers, walls and doors 0). All zeros where ``up`` or ``camera`` is None (no pose)
+    or ``up`` is not a finite non-zero vector: the head then reads the depth alone. A normal whose points span an
+    occlusion edge mixes two surfaces (known, its value arbitrary), in training as at inference."""
     g = grid.shape[0]
     out = np.zeros((GRAVITY_FEATURES, g, g), np.float32)
-    if up is None or pinhole is None or not (np.isfinite(up).all() and np.linalg.norm(up) > 0):
+    if up is None or camera is None or not (np.isfinite(up).all() and np.linalg.norm(up) > 0):
         return out
-    fx, fy, cx, cy = (float(c) for c in pinhole)
-    width, height = image_size
     centres = np.arange(g, dtype=np.float64) + 0.5  # cell centres in image pixels (the grid stretches the image)
-    u, v = centres * width / g - 0.5, centres * height / g - 0.5
+    rx, ry = camera.ray_x(centres * camera.width / g - 0.5), camera.ray_y(centres * camera.height / g - 0.5)
     z = grid.astype(np.float64)
-    points = np.stack([(u[None, :] - cx) / fx * z, (v[:, None] - cy) / fy * z, z], axis=-1)
+    points = np.stack([rx[None, :] * z, ry[:, None] * z, z], axis=-1)
     known = z > 0
     up = np.asarray(up, np.float64) / np.linalg.norm(up)
     out[0] = known

@@ -367,10 +367,11 @@ def model_from_checkpoint(
     saved = model_config_from_dict(state["model_config"], str(path))
     cfg = with_semantic_head(saved, semantic_convs, depth_inputs, semantic_channels, gravity_inputs)
     model = build_model(cfg, len(state["classes"]))
-    gravity_added = saved.semantic_head.model_copy(update={"gravity_inputs": True}) == cfg.semantic_head
+    head = saved.semantic_head
     if cfg is saved:
         model.load_state_dict(state["model"])
-    elif gravity_added and not saved.semantic_head.gravity_inputs:  # the same head reading more channels
+    elif not head.gravity_inputs and cfg.semantic_head == head.model_copy(update={"gravity_inputs": True}):
+        # the same head, reading the gravity channels too
         model.load_state_dict(with_gravity_channels(state["model"]))
     else:
         kept = {k: v for k, v in state["model"].items() if not k.startswith("semantic.")}
