@@ -211,10 +211,13 @@ def test_gravity_inputs_need_depth_inputs_and_every_record_to_say_which_way_is_u
     assert Trainer(TrainConfig.model_validate(config)).train_set[0][1]["depth"].shape[0] == 1 + GRAVITY_FEATURES
     ann = data / "annotations" / "instances_train.json"
     coco = json.loads(ann.read_text())
-    del coco["images"][3]["up"]
-    ann.write_text(json.dumps(coco))
-    with pytest.raises(InputError, match=r"instances_train\.json: image records without 'up' and 'pinhole'"):
-        Trainer(TrainConfig.model_validate(config))
+    original = ann.read_text()
+    for record, broken in ((3, {"up": None}), (4, {"pinhole": [70.0, 70.0, 47.5]})):  # missing; malformed
+        coco = json.loads(original)
+        coco["images"][record] = {k: v for k, v in {**coco["images"][record], **broken}.items() if v is not None}
+        ann.write_text(json.dumps(coco))
+        with pytest.raises(InputError, match=r"instances_train\.json: image records without 'up' and 'pinhole'"):
+            Trainer(TrainConfig.model_validate(config))
 
 
 def test_gravity_added_to_a_depth_aware_checkpoint_starts_as_its_head(tmp_path: Path) -> None:

@@ -141,6 +141,15 @@ def image_path(files: SplitFiles, file_name: str) -> Path:
     return root_relative if root_relative.is_file() else direct
 
 
+def _sees_gravity(record: dict[str, Any]) -> bool:
+    """True when an image record holds an up vector (3 numbers) and a pinhole (4), the gravity inputs' fields."""
+    fields = record.get(UP_FIELD), record.get(PINHOLE_FIELD)
+    return all(
+        isinstance(f, list) and len(f) == n and all(isinstance(c, int | float) for c in f)
+        for f, n in zip(fields, (3, 4), strict=True)
+    )
+
+
 class CocoSegmentation(Dataset):
     """One split of a COCO-format data set as (image tensor, target, meta) at the square network input size.
 
@@ -174,7 +183,7 @@ class CocoSegmentation(Dataset):
         self.depth, self.depth_noise, self.gravity = depth, depth_noise, gravity
         self.has_depth = depth_folder(self.files.images).is_dir()
         self.coco = load_coco(self.files.annotations)
-        self.has_gravity = all(UP_FIELD in r and PINHOLE_FIELD in r for r in self.coco.imgs.values())
+        self.has_gravity = all(_sees_gravity(r) for r in self.coco.imgs.values())
         self.classes = list(classes)
         self.labels = category_to_label(self.coco, self.classes)
         self.image_ids = sorted(self.coco.imgs)
@@ -243,7 +252,7 @@ class CocoSegmentation(Dataset):
             grid = corrupt_depth(grid, np.random.default_rng([self.seed, self.epoch, index, 1]))
         info = self.coco.imgs[self.image_ids[index]]
         up, camera = None, None
-        if self.gravity and UP_FIELD in info and PINHOLE_FIELD in info:
+        if self.gravity and _sees_gravity(info):
             up, camera = (
                 np.asarray(info[UP_FIELD], np.float64),
                 CameraIntrinsics(shape[1], shape[0], *info[PINHOLE_FIELD]),
