@@ -57,6 +57,13 @@ GRAVITY_INPUTS = typer.Option(
     "through zero weights; other changes give a fresh semantic head.",
     show_default=False,
 )
+SEMANTIC_CONTEXT = typer.Option(
+    None,
+    "--semantic-context/--no-semantic-context",
+    help="The dense semantic head also reads a context branch on P5 (two convs and their image mean). Added to a "
+    "checkpoint's head, that head is kept and reads it through zero weights.",
+    show_default=False,
+)
 PAINT_CLASSES = typer.Option(
     None,
     "--paint-classes",
@@ -173,6 +180,7 @@ def train_command(
     semantic_channels: int = SEMANTIC_CHANNELS,
     depth_inputs: bool = DEPTH_INPUTS,
     gravity_inputs: bool = GRAVITY_INPUTS,
+    semantic_context: bool = SEMANTIC_CONTEXT,
     paint_classes: str = PAINT_CLASSES,
     trainable: str = TRAINABLE,
     class_balance: float = CLASS_BALANCE,

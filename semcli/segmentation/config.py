@@ -63,12 +63,22 @@ class SemanticHeadConfig(_Strict):
     gravity_inputs: bool = False
     """With ``depth_inputs``, the head also reads which way is up (the pose's gravity): each depth cell's height
     relative to the camera and how horizontal its surface is (preprocess.gravity_grid); zeros without a pose."""
+    context: bool = False
+    """The dense head also reads a context branch on P5 (two convs and their image mean): what the whole image
+    holds, beyond the few cells its convs at P3 see."""
 
     @model_validator(mode="after")
     def _depth_needs_a_dense_head(self) -> SemanticHeadConfig:
         if self.depth_inputs and not self.convs:
             raise ValueError("depth_inputs feed a dense semantic head (convs > 0)")
         return self
+
+    @field_validator("context")
+    @classmethod
+    def _context_needs_a_dense_head(cls, value: bool, info: ValidationInfo) -> bool:
+        if value and not info.data.get("convs"):
+            raise ValueError("the context branch feeds a dense semantic head (convs > 0)")
+        return value
 
     @field_validator("gravity_inputs")
     @classmethod

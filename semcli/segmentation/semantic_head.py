@@ -1,7 +1,8 @@
 """The dense semantic head: P3-P5 -> softmax logits over background + classes at stride 4, the labels of the
 "stuff" (ground, stairs, background) whose regions instance masks cover only in part (Panoptic FPN's idea); with
 ``depth_inputs`` it also reads the aligned depth, where treads and risers differ even when they look alike, and with
-``gravity_inputs`` which way is up, where a wall facing the camera stops looking like a riser."""
+``gravity_inputs`` which way is up, where a wall facing the camera stops looking like a riser; with ``context`` the
+whole image, where a door panel is told from the wall by its frame."""
 
 from __future__ import annotations
 
@@ -24,6 +25,8 @@ DEPTH_CHANNELS = 32
 """Channels of the depth branch's output at P3, joined to the pyramid features."""
 SLOPE_SCALE = 10.0
 """ln z slopes per grid cell are a few hundredths on a floor; scaled to about unit range, clamped at ±3 (edges)."""
+CONTEXT_CHANNELS = 64
+"""Channels of the context branch (two 3x3 convs on P5), joined to the pyramid features with their image mean."""
 
 
 def depth_features(depth: Tensor) -> Tensor:
@@ -46,8 +49,10 @@ def depth_features(depth: Tensor) -> Tensor:
 
 class DenseSemanticHead(nn.Module):
     """P4 and P5 upsampled to P3 and concatenated (with ``depth_inputs`` also the depth branch: depth_features at
-    stride 4, a 3x3 conv, a strided 3x3 conv to P3), ``convs`` 3x3 conv + norm + ReLU, a 1x1 conv to C+1 logits
-    (0 background), upsampled x2 (stride 4)."""
+    stride 4, a 3x3 conv, a strided 3x3 conv to P3; with ``context`` two 3x3 conv + norm + ReLU on P5, upsampled,
+    and their mean over the image), ``convs`` 3x3 conv + norm + ReLU, a 1x1 conv to C+1 logits (0 background),
+    upsampled x2 (stride 4). Three convs at P3 see 7 cells (56 px of 320); the context branch's 5 cells of P5 see
+    half the image and its mean all of it, on a sixteenth of P3's cells."""
 
     def __init__(self, fpn_channels: int, cfg: SemanticHeadConfig, num_classes: int, norm: str) -> None:
         super().__init__()
@@ -63,6 +68,15 @@ class DenseSemanticHead(nn.Module):
                 nn.ReLU(inplace=True),
             )
             cin += DEPTH_CHANNELS
+        self.context: nn.Module | None = None
+        if cfg.context:
+            self.context = nn.Sequential(
+                conv_norm(fpn_channels, CONTEXT_CHANNELS, 3, norm=norm),
+                nn.ReLU(inplace=True),
+                conv_norm(CONTEXT_CHANNELS, CONTEXT_CHANNELS, 3, norm=norm),
+                nn.ReLU(inplace=True),
+            )
+            cin += 2 * CONTEXT_CHANNELS
         for _ in range(cfg.convs):
             layers += [conv_norm(cin, cfg.channels, 3, norm=norm), nn.ReLU(inplace=True)]
             cin = cfg.channels
@@ -84,6 +98,10 @@ class DenseSemanticHead(nn.Module):
             depth = depth.float()  # 1/z and ln z in float32, also under AMP
             features = torch.cat([depth_features(depth[:, :1]), depth[:, 1:]], dim=1).to(pyramid[0])
             levels.append(self.depth(features))
+        if self.context is not None:
+            context = self.context(pyramid[LEVELS - 1])
+            levels.append(functional.interpolate(context, size=size, mode="bilinear", align_corners=False))
+            levels.append(context.mean(dim=(2, 3), keepdim=True).expand(-1, -1, *size))
         logits = self.classify(self.body(torch.cat(levels, dim=1)))
         return functional.interpolate(logits, scale_factor=2, mode="bilinear", align_corners=False)
 
@@ -92,13 +110,22 @@ FIRST_DEPTH_CONV = "semantic.depth.0.weight"
 """The model state key of the depth branch's first conv, the one that reads the input channels."""
 
 
-def with_gravity_channels(state: dict[str, Tensor]) -> dict[str, Tensor]:
-    """A depth-aware model's state with its depth branch's first conv reading GRAVITY_FEATURES more input channels
-    through zero weights: a gravity-aware head that starts as the checkpoint's head exactly, whatever the gravity
-    channels hold, so training it learns only what gravity adds."""
-    weight = state[FIRST_DEPTH_CONV]
-    zeros = weight.new_zeros((weight.shape[0], GRAVITY_FEATURES, *weight.shape[2:]))
-    return {**state, FIRST_DEPTH_CONV: torch.cat([weight, zeros], dim=1)}
+def with_zero_input_channels(state: dict[str, Tensor], target: dict[str, Tensor]) -> dict[str, Tensor]:
+    """A checkpoint's model state for a head that reads more inputs (gravity channels after the depth branch's,
+    the context branch after the pyramid's): each weight with fewer input channels (dim 1) than ``target``'s gets
+    zero weights for the new ones, so the head starts as the checkpoint's exactly, whatever the new inputs hold,
+    and training learns only what they add. Weights ``target`` has and the state lacks (a new branch) are left
+    out, for the model to keep its own."""
+    out = dict(state)
+    for key, weight in state.items():
+        want = target.get(key)
+        if want is None or want.dim() < 2 or want.shape == weight.shape:
+            continue
+        if want.shape[0] != weight.shape[0] or want.shape[2:] != weight.shape[2:] or want.shape[1] < weight.shape[1]:
+            continue  # not a widened input: load_state_dict names the mismatch
+        zeros = weight.new_zeros((weight.shape[0], want.shape[1] - weight.shape[1], *weight.shape[2:]))
+        out[key] = torch.cat([weight, zeros], dim=1)
+    return out
 
 
 def class_targets(masks: Tensor, labels: Tensor, size: tuple[int, int]) -> Tensor:

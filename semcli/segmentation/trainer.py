@@ -47,7 +47,7 @@ from semcli.segmentation.data import (
 from semcli.segmentation.evaluation import evaluate, semantic_summary
 from semcli.segmentation.layout import PINHOLE_FIELD, UP_FIELD, depth_folder
 from semcli.segmentation.loss import YolactLoss, balanced_class_weights
-from semcli.segmentation.semantic_head import with_gravity_channels
+from semcli.segmentation.semantic_head import with_zero_input_channels
 from semcli.segmentation.split import check_joined_leakage, check_leakage, manifest_of
 from semcli.segmentation.yolact import Yolact, build_model
 
@@ -90,6 +90,9 @@ class TrainConfig(BaseModel):
     """With depth inputs, the head also reads which way is up (each image record's up vector and pinhole,
     preprocess.gravity_grid); added to a depth-aware checkpoint's head, that head reading them through zero weights,
     else other than the checkpoint's a fresh head. None: the checkpoint's or model config's."""
+    semantic_context: bool | None = None
+    """The dense head also reads a context branch on P5 (SemanticHeadConfig.context); added to a checkpoint's head,
+    that head reading it through zero weights. None: the checkpoint's or model config's."""
     trainable: Literal["all", "semantic"] = "all"
     """semantic: train only the semantic head on a trained model (--from), the rest frozen; best.pt by validation
     pixel accuracy of the class image (mean IoU with class_balance)."""
@@ -277,8 +280,10 @@ def with_semantic_head(
     depth_inputs: bool | None = None,
     channels: int | None = None,
     gravity_inputs: bool | None = None,
+    context: bool | None = None,
 ) -> ModelConfig:
-    """The model config with its semantic head's conv count, depth and gravity inputs and channels replaced (None:
+    """The model config with its semantic head's conv count, depth and gravity inputs, channels and context branch
+    replaced (None:
     unchanged); InputError naming the options when the result is not a valid head (depth inputs or channels without
     a dense head: YOLACT's auxiliary conv has no width to set; gravity inputs without depth inputs)."""
     given = (
@@ -286,6 +291,7 @@ def with_semantic_head(
         ("depth_inputs", depth_inputs),
         ("channels", channels),
         ("gravity_inputs", gravity_inputs),
+        ("context", context),
     )
     update = {k: v for k, v in given if v is not None}
     if depth_inputs is False and gravity_inputs is None:  # the gravity channels ride on the depth input
@@ -308,6 +314,7 @@ _HEAD_OPTIONS = {
     "channels": "--semantic-channels",
     "depth_inputs": "--depth-inputs",
     "gravity_inputs": "--gravity-inputs",
+    "context": "--semantic-context",
 }
 """The train command's option behind each SemanticHeadConfig field (with_semantic_head's messages)."""
 
@@ -350,12 +357,13 @@ def model_from_checkpoint(
     depth_inputs: bool | None = None,
     semantic_channels: int | None = None,
     gravity_inputs: bool | None = None,
+    context: bool | None = None,
 ) -> tuple[Yolact, ModelConfig]:
     """A model with a checkpoint's weights, its class-specific rows remapped onto classes (finetuning); with a
     ``semantic_convs``, ``depth_inputs`` or ``semantic_channels`` other than the checkpoint's, a fresh semantic head
     of that shape and every other weight from the checkpoint (InputError when the checkpoint lacks any of them);
-    with only ``gravity_inputs`` added to a depth-aware head, that head reading the new channels through zero
-    weights (semantic_head.with_gravity_channels).
+    with only ``gravity_inputs`` (to a depth-aware head) or ``context`` added, that head reading the new inputs
+    through zero weights (semantic_head.with_zero_input_channels).
     ``frozen`` (all but the semantic head stays as loaded): remapped rows would stay random, so the classes must be
     the checkpoint's (else InputError)."""
     state = load_checkpoint(path)
@@ -365,18 +373,19 @@ def model_from_checkpoint(
             f"({', '.join(classes)})"
         )
     saved = model_config_from_dict(state["model_config"], str(path))
-    cfg = with_semantic_head(saved, semantic_convs, depth_inputs, semantic_channels, gravity_inputs)
+    cfg = with_semantic_head(saved, semantic_convs, depth_inputs, semantic_channels, gravity_inputs, context)
     model = build_model(cfg, len(state["classes"]))
-    head = saved.semantic_head
+    head, added = saved.semantic_head, {k: True for k in ("gravity_inputs", "context") if getattr(cfg.semantic_head, k)}
     if cfg is saved:
         model.load_state_dict(state["model"])
-    elif not head.gravity_inputs and cfg.semantic_head == head.model_copy(update={"gravity_inputs": True}):
-        # the same head, reading the gravity channels too
-        model.load_state_dict(with_gravity_channels(state["model"]))
     else:
-        kept = {k: v for k, v in state["model"].items() if not k.startswith("semantic.")}
-        missing, unexpected = model.load_state_dict(kept, strict=False)
-        lacking = [k for k in missing if not k.startswith("semantic.")] + list(unexpected)
+        kept_head = cfg.semantic_head == head.model_copy(update=added)  # the same head, reading new inputs too
+        if kept_head:
+            weights, fresh = with_zero_input_channels(state["model"], model.state_dict()), "semantic.context."
+        else:
+            weights, fresh = {k: v for k, v in state["model"].items() if not k.startswith("semantic.")}, "semantic."
+        missing, unexpected = model.load_state_dict(weights, strict=False)
+        lacking = [k for k in missing if not k.startswith(fresh)] + list(unexpected)
         if lacking:
             raise InputError(f"{path}: weights do not match its model_config ({', '.join(lacking[:3])})")
     if list(state["classes"]) != classes:
@@ -420,6 +429,7 @@ class Trainer:
                 depth_inputs=config.depth_inputs,
                 semantic_channels=config.semantic_channels,
                 gravity_inputs=config.gravity_inputs,
+                context=config.semantic_context,
             )
         else:
             self.model_cfg = with_semantic_head(
@@ -428,6 +438,7 @@ class Trainer:
                 config.depth_inputs,
                 config.semantic_channels,
                 config.gravity_inputs,
+                config.semantic_context,
             )
             model = build_model(self.model_cfg, len(self.classes))
         if config.trainable == "semantic":
