@@ -11,6 +11,10 @@ from PIL import Image
 from pycocotools import mask as mask_utils
 
 from semcli.classes import SEGMENTATION_CLASSES
+from semcli.segmentation.checkpoint import save_checkpoint
+from semcli.segmentation.config import ModelConfig, load_model_config
+from semcli.segmentation.trainer import with_semantic_head
+from semcli.segmentation.yolact import Yolact, build_model
 
 COLORS = {"ground": (40, 170, 40), "stairs": (150, 90, 30), "person": (220, 30, 30), "door": (30, 60, 220)}
 
@@ -28,6 +32,17 @@ def write_tiny_model_config(path: Path, kind: str = "res2net") -> Path:
     """A very small YOLACT config (96 px input) so tests train in seconds."""
     path.write_text(TINY_MODEL_YAML.replace("kind: res2net", f"kind: {kind}"))
     return path
+
+
+def tiny_head_checkpoint(folder: Path, convs: int) -> tuple[Yolact, ModelConfig, Path]:
+    """A tiny model with a depth-aware dense head of ``convs`` convs (the four classes), in eval mode, and the
+    checkpoint it is saved as (folder/head.pt): the --from of the warm-start tests."""
+    cfg = with_semantic_head(load_model_config(str(write_tiny_model_config(folder / "tiny.yaml"))), convs, True)
+    model = build_model(cfg, len(SEGMENTATION_CLASSES)).eval()
+    path = folder / "head.pt"
+    classes = list(SEGMENTATION_CLASSES)
+    save_checkpoint(path, {"model": model.state_dict(), "model_config": cfg.model_dump(), "classes": classes})
+    return model, cfg, path
 
 
 def ellipse_mask(h: int, w: int, cx: float, cy: float, rx: float, ry: float) -> np.ndarray:

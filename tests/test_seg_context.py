@@ -7,15 +7,13 @@ from pathlib import Path
 
 import pytest
 import torch
-from seg_shapes import write_tiny_model_config
+from seg_shapes import tiny_head_checkpoint
 
 from semcli.errors import InputError
-from semcli.segmentation.checkpoint import save_checkpoint
 from semcli.segmentation.config import SemanticHeadConfig, load_model_config
 from semcli.segmentation.preprocess import depth_grid_size
 from semcli.segmentation.semantic_head import DenseSemanticHead
 from semcli.segmentation.trainer import model_from_checkpoint, with_semantic_head
-from semcli.segmentation.yolact import build_model
 
 CLASSES = ["ground", "stairs", "person", "door"]
 P3 = 16
@@ -45,10 +43,7 @@ def test_a_far_corner_of_p5_moves_the_opposite_corners_logits_only_through_the_c
 
 def test_context_added_to_a_checkpoint_starts_as_its_head_and_trains(tmp_path: Path) -> None:
     torch.manual_seed(0)
-    cfg = with_semantic_head(load_model_config(str(write_tiny_model_config(tmp_path / "tiny.yaml"))), 2, True)
-    source = build_model(cfg, 4).eval()
-    ckpt = tmp_path / "head.pt"
-    save_checkpoint(ckpt, {"model": source.state_dict(), "model_config": cfg.model_dump(), "classes": CLASSES})
+    source, cfg, ckpt = tiny_head_checkpoint(tmp_path, 2)
     model, wider = model_from_checkpoint(ckpt, CLASSES, frozen=True, context=True)
     assert wider.semantic_head == cfg.semantic_head.model_copy(update={"context": True})
     size = cfg.input_size

@@ -13,14 +13,13 @@ import numpy as np
 import pytest
 import torch
 from PIL import Image
-from seg_shapes import write_tiny_model_config
+from seg_shapes import tiny_head_checkpoint, write_tiny_model_config
 
 from semcli.classes import SemanticClass
 from semcli.errors import InputError
 from semcli.geometry import CameraIntrinsics, RigidTransform
 from semcli.pipeline.pose import static_pose
 from semcli.segmentation.augment import GRAVITY_DROP, GRAVITY_TILT_DEG, corrupt_up
-from semcli.segmentation.checkpoint import save_checkpoint
 from semcli.segmentation.config import SemanticHeadConfig, load_model_config
 from semcli.segmentation.data import CocoSegmentation
 from semcli.segmentation.preprocess import (
@@ -224,10 +223,7 @@ def test_gravity_added_to_a_depth_aware_checkpoint_starts_as_its_head(tmp_path: 
     """--gravity-inputs on a depth-aware --from keeps its head: the new channels enter through zero weights, so the
     model's labels are the checkpoint's whatever the channels hold, and the weights that read them are trainable."""
     torch.manual_seed(0)
-    cfg = with_semantic_head(load_model_config(str(write_tiny_model_config(tmp_path / "tiny.yaml"))), 1, True)
-    source = build_model(cfg, 4).eval()
-    ckpt = tmp_path / "aware.pt"
-    save_checkpoint(ckpt, {"model": source.state_dict(), "model_config": cfg.model_dump(), "classes": CLASSES})
+    source, cfg, ckpt = tiny_head_checkpoint(tmp_path, 1)
     model, aware = model_from_checkpoint(ckpt, CLASSES, frozen=True, gravity_inputs=True)
     assert aware.semantic_head.gravity_inputs
     size = cfg.input_size
