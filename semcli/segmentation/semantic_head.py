@@ -51,8 +51,9 @@ class DenseSemanticHead(nn.Module):
     """P4 and P5 upsampled to P3 and concatenated (with ``depth_inputs`` also the depth branch: depth_features at
     stride 4, a 3x3 conv, a strided 3x3 conv to P3; with ``context`` two 3x3 conv + norm + ReLU on P5, upsampled,
     and their mean over the image), ``convs`` 3x3 conv + norm + ReLU, a 1x1 conv to C+1 logits (0 background),
-    upsampled x2 (stride 4). Three convs at P3 see 7 cells (56 px of 320); the context branch's 5 cells of P5 see
-    half the image and its mean all of it, on a sixteenth of P3's cells."""
+    upsampled x2 (stride 4). The head's three convs join 7 cells of P3 (56 px of 320; the features themselves reach
+    farther); the context branch's 5 cells of P5 join half the image and its mean all of it, on a sixteenth of P3's
+    cells."""
 
     def __init__(self, fpn_channels: int, cfg: SemanticHeadConfig, num_classes: int, norm: str) -> None:
         super().__init__()
@@ -122,7 +123,7 @@ def with_zero_input_channels(state: dict[str, Tensor], target: dict[str, Tensor]
         if want is None or want.dim() < 2 or want.shape == weight.shape:
             continue
         if want.shape[0] != weight.shape[0] or want.shape[2:] != weight.shape[2:] or want.shape[1] < weight.shape[1]:
-            continue  # not a widened input: load_state_dict names the mismatch
+            continue  # not a widened input: load_state_dict refuses the mismatch
         zeros = weight.new_zeros((weight.shape[0], want.shape[1] - weight.shape[1], *weight.shape[2:]))
         out[key] = torch.cat([weight, zeros], dim=1)
     return out

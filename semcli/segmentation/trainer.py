@@ -296,6 +296,8 @@ def with_semantic_head(
     update = {k: v for k, v in given if v is not None}
     if depth_inputs is False and gravity_inputs is None:  # the gravity channels ride on the depth input
         update["gravity_inputs"] = False
+    if convs == 0 and context is None:  # YOLACT's auxiliary conv has no context branch
+        update["context"] = False
     if all(getattr(cfg.semantic_head, k) == v for k, v in update.items()):
         return cfg
     try:
@@ -381,9 +383,11 @@ def model_from_checkpoint(
     else:
         kept_head = cfg.semantic_head == head.model_copy(update=added)  # the same head, reading new inputs too
         if kept_head:
-            weights, fresh = with_zero_input_channels(state["model"], model.state_dict()), "semantic.context."
+            weights = with_zero_input_channels(state["model"], model.state_dict())
+            fresh: tuple[str, ...] = () if head.context else ("semantic.context.",)  # only a new branch is fresh
         else:
-            weights, fresh = {k: v for k, v in state["model"].items() if not k.startswith("semantic.")}, "semantic."
+            weights = {k: v for k, v in state["model"].items() if not k.startswith("semantic.")}
+            fresh = ("semantic.",)
         missing, unexpected = model.load_state_dict(weights, strict=False)
         lacking = [k for k in missing if not k.startswith(fresh)] + list(unexpected)
         if lacking:
