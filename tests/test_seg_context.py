@@ -9,13 +9,15 @@ import pytest
 import torch
 from seg_shapes import tiny_head_checkpoint
 
+from semcli.classes import SEGMENTATION_CLASSES
 from semcli.errors import InputError
 from semcli.segmentation.config import SemanticHeadConfig, load_model_config
 from semcli.segmentation.preprocess import GRAVITY_FEATURES, depth_grid_size
 from semcli.segmentation.semantic_head import DenseSemanticHead
 from semcli.segmentation.trainer import model_from_checkpoint, with_semantic_head
 
-CLASSES = ["ground", "stairs", "person", "door"]
+CLASSES = list(SEGMENTATION_CLASSES)
+"""The classes tiny_head_checkpoint saves."""
 P3 = 16
 """P3 cells a side: three 3x3 convs reach 3 cells either side, so the first cells cannot see the far corner."""
 

@@ -30,7 +30,7 @@ from semcli.segmentation.preprocess import (
     gravity_grid,
     resize_mask,
 )
-from semcli.segmentation.semantic_head import DEPTH_CHANNELS, FIRST_DEPTH_CONV, DenseSemanticHead
+from semcli.segmentation.semantic_head import DEPTH_CHANNELS, DenseSemanticHead
 from semcli.segmentation.trainer import TrainConfig, Trainer, model_from_checkpoint, with_semantic_head
 from semcli.segmentation.yolact import build_model
 from semcli.synth.dataset import DatasetSpec, write_dataset
@@ -38,6 +38,8 @@ from semcli.synth.dataset import DatasetSpec, write_dataset
 CLASSES = ["ground", "stairs", "person", "door"]
 G, WIDTH, HEIGHT = 48, 96, 72
 CAMERA = CameraIntrinsics(WIDTH, HEIGHT, 70.0, 70.0, 47.5, 35.5)
+FIRST_DEPTH_CONV = "semantic.depth.0.weight"
+"""The model state key of the depth branch's first conv, the one that reads the input channels."""
 
 
 def _cell_rays() -> np.ndarray:

@@ -107,10 +107,6 @@ class DenseSemanticHead(nn.Module):
         return functional.interpolate(logits, scale_factor=2, mode="bilinear", align_corners=False)
 
 
-FIRST_DEPTH_CONV = "semantic.depth.0.weight"
-"""The model state key of the depth branch's first conv, the one that reads the input channels."""
-
-
 def with_zero_input_channels(state: dict[str, Tensor], target: dict[str, Tensor]) -> dict[str, Tensor]:
     """A checkpoint's model state for a head that reads more inputs (gravity channels after the depth branch's,
     the context branch after the pyramid's): each weight with fewer input channels (dim 1) than ``target``'s gets

@@ -283,9 +283,9 @@ def with_semantic_head(
     context: bool | None = None,
 ) -> ModelConfig:
     """The model config with its semantic head's conv count, depth and gravity inputs, channels and context branch
-    replaced (None:
-    unchanged); InputError naming the options when the result is not a valid head (depth inputs or channels without
-    a dense head: YOLACT's auxiliary conv has no width to set; gravity inputs without depth inputs)."""
+    replaced (None: unchanged); InputError naming the options when the result is not a valid head (depth inputs,
+    channels or the context branch without a dense head: YOLACT's auxiliary conv has no width to set; gravity inputs
+    without depth inputs)."""
     given = (
         ("convs", convs),
         ("depth_inputs", depth_inputs),
