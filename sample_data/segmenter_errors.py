@@ -1,8 +1,9 @@
 """Where the shipped segmenter's errors are: the analyses behind sample_data/README.md's last section.
 
-python sample_data/segmenter_errors.py test-split [--model M] [--data runs/wide3500]
-    pixel confusion of the class image on the test split (% of all pixels), the accuracy of a perfect head at the
-    dense head's output stride, and of averaging the head's logits over the image and its mirror image
+python sample_data/segmenter_errors.py test-split [--model M] [--data runs/wide3500] [--split S] [--every N]
+    pixel confusion of the class image on the test split (or split S; every Nth image) (% of all pixels), the
+    accuracy of a perfect head at the dense head's output stride and at P3's (twice it), and of averaging the head's
+    logits over the image and its mirror image
 python sample_data/segmenter_errors.py sample-people [--model M] [--map X]
     the sample session's floor cells labelled person (X: `semcli build-map --model M --out X`), how many lie in
     the walking person's footprint, how far the false person pixels lie behind the nearest person pixel, and
@@ -46,13 +47,14 @@ def _iou(m: np.ndarray) -> np.ndarray:
 
 
 @torch.no_grad()
-def test_split(model: Path, data: Path) -> None:
+def test_split(model: Path, data: Path, split: str, every: int) -> None:
     predictor = Predictor.from_checkpoint(model)
     net, n = predictor.model, len(predictor.classes) + 1
     gravity = predictor.cfg.semantic_head.gravity_inputs
-    ds = CocoSegmentation(data, "test", predictor.classes, predictor.cfg.input_size, depth=True, gravity=gravity)
-    plain, flipped, oracle = (np.zeros((n, n), np.int64) for _ in range(3))
-    for i in range(len(ds)):
+    ds = CocoSegmentation(data, split, predictor.classes, predictor.cfg.input_size, depth=True, gravity=gravity)
+    plain, flipped, oracle, oracle_p3 = (np.zeros((n, n), np.int64) for _ in range(4))
+    indices = range(0, len(ds), every)
+    for i in indices:
         image, target, meta = ds[i]
         x, d = image[None], target["depth"][None]
         logits = net(x, d)["segm"][0]
@@ -64,9 +66,18 @@ def test_split(model: Path, data: Path) -> None:
         one_hot = torch.from_numpy(np.eye(n, dtype=np.float32)[truth].transpose(2, 0, 1))[None]
         grid = functional.adaptive_avg_pool2d(one_hot, logits.shape[-2:])  # class shares: a perfect head at its stride
         oracle += _confusion(truth, dense_class_image(grid[0], size), n)
-    print("confusion, % of all pixels (rows: truth; columns: predicted;", ", ".join(NAMES[:n]) + ")")
+        p3 = functional.adaptive_avg_pool2d(one_hot, [s // 2 for s in logits.shape[-2:]])
+        oracle_p3 += _confusion(truth, dense_class_image(p3[0], size), n)
+    print(f"{split} split, {len(indices)} images; confusion, % of all pixels (rows: truth; columns: predicted;",
+          ", ".join(NAMES[:n]) + ")")  # fmt: skip
     print(np.array2string(100 * plain / plain.sum(), precision=2, suppress_small=True))
-    for name, m in (("class image", plain), ("flip-averaged", flipped), ("perfect head at the stride", oracle)):
+    analyses = (
+        ("class image", plain),
+        ("flip-averaged", flipped),
+        ("perfect head at the stride", oracle),
+        ("perfect head at P3's stride", oracle_p3),
+    )
+    for name, m in analyses:
         print(f"{name}: pixel accuracy {100 * np.trace(m) / m.sum():.2f}%, IoU", np.round(100 * _iou(m), 1))
 
 
@@ -142,13 +153,15 @@ def main() -> None:
     split = sub.add_parser("test-split")
     split.add_argument("--model", type=Path, default=MODEL)
     split.add_argument("--data", type=Path, default=REPO_ROOT / "runs" / "wide3500")
+    split.add_argument("--split", default="test")
+    split.add_argument("--every", type=int, default=1, help="score every Nth image of the split")
     people = sub.add_parser("sample-people")
     people.add_argument("--model", type=Path, default=MODEL)
     people.add_argument("--map", type=Path, default=None)
     args = parser.parse_args()
     torch.set_num_threads(2)
     if args.analysis == "test-split":
-        test_split(args.model, args.data)
+        test_split(args.model, args.data, args.split, args.every)
     else:
         sample_people(args.model, args.map)
 
