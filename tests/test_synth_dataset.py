@@ -13,7 +13,7 @@ from pycocotools.coco import COCO
 
 from semcli.classes import SemanticClass
 from semcli.synth.camera import COLOR_OFFSET, d455_intrinsics, link_to
-from semcli.synth.dataset import DatasetSpec, varied_view, write_dataset
+from semcli.synth.dataset import DOMAIN_VIEWS, DatasetSpec, varied_view, write_dataset
 from semcli.synth.mesh import LabelledMesh, box, merge
 from semcli.synth.render import CameraResponse, Raycaster, shade
 from semcli.synth.scene import (
@@ -269,3 +269,30 @@ def test_camera_response_exposure_brightens_and_blur_smooths() -> None:
     plain, bright, soft = render(), render(exposure=2.0), render(blur=2.0)
     assert bright.mean() > plain.mean() + 5
     assert np.abs(np.diff(soft, axis=1)).mean() < 0.7 * np.abs(np.diff(plain, axis=1)).mean()
+
+
+def test_close_views_see_a_near_door_or_the_staircase_side() -> None:
+    """The close domain's door views see a door within 1.6 m, its flank views the staircase; the wide domain's
+    views of the same scenes see doors far less (ray-cast class images)."""
+    k = d455_intrinsics(106, 60)
+    rng = np.random.default_rng(3)
+    target = {"door": SemanticClass.DOOR, "flank": SemanticClass.STAIRS}
+    share: dict[str, list[float]] = {"door": [], "flank": [], "wide door": []}
+    door_depth = []
+    for seed in range(3):
+        scene = make_varied_scene(np.random.default_rng([4, seed]))
+        caster = Raycaster(scene.static)
+        for _ in range(8):
+            pose, mode, _ = varied_view(rng, scene, caster, DOMAIN_VIEWS["close"])
+            hits = caster.view(k, pose.compose(link_to(COLOR_OFFSET)))
+            seen = hits.class_image == target[mode]
+            share[mode].append(float(seen.mean()))
+            if mode == "door" and seen.any():
+                door_depth.append(float(np.median(hits.depth[seen])))
+            pose, _, _ = varied_view(rng, scene, caster, DOMAIN_VIEWS["wide"])
+            hits = caster.view(k, pose.compose(link_to(COLOR_OFFSET)))
+            share["wide door"].append(float((hits.class_image == SemanticClass.DOOR).mean()))
+    assert min(len(v) for v in share.values()) >= 6
+    assert np.median(share["door"]) > 0.1 and np.median(share["flank"]) > 0.25
+    assert np.mean(share["door"]) > 10 * np.mean(share["wide door"])
+    assert np.median(door_depth) < 1.6

@@ -72,8 +72,9 @@ def command(
         str,
         typer.Option(
             "--domain",
-            help="Data set randomisation: wide (shape, material, light, camera and sensor) or basic (the first "
-            "generator, the smoke-test checkpoint's data).",
+            help="Data set randomisation: wide (shape, material, light, camera and sensor), close (its scenes seen "
+            "from close beside doors and staircase sides) or basic (the first generator, the smoke-test "
+            "checkpoint's data).",
         ),
     ] = "wide",
     depth_noise: Annotated[

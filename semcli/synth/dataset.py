@@ -2,7 +2,9 @@
 person, door), split by scene so that no scene appears in two splits.
 
 The "wide" domain (default) randomises shape, material, light, camera platform and sensor so that colour alone
-cannot tell the classes apart; "basic" is the first generator (the shipped smoke-test checkpoint's data)."""
+cannot tell the classes apart; "close" takes the wide domain's scenes from close beside a door or a staircase's
+side, the views its test split's errors concentrate in; "basic" is the first generator (the shipped smoke-test
+checkpoint's data)."""
 
 from __future__ import annotations
 
@@ -27,7 +29,7 @@ from semcli.synth.sensor import color_view
 from semcli.synth.session import encode_jpeg
 
 SPLITS = ("train", "val", "test")
-DOMAINS = ("wide", "basic")
+DOMAINS = ("wide", "close", "basic")
 CATEGORIES = [{"id": i + 1, "name": n, "supercategory": "scene"} for i, n in enumerate(SEGMENTATION_CLASSES)]
 PLATFORMS: dict[str, tuple[tuple[float, float], tuple[float, float], float]] = {
     "legged": ((0.35, 0.7), (5.0, 35.0), 3.0),
@@ -38,6 +40,10 @@ PLATFORMS: dict[str, tuple[tuple[float, float], tuple[float, float], float]] = {
 VIEWS = {"below": 0.25, "climbing": 0.12, "top": 0.2, "descending": 0.1, "roam": 0.23, "person": 0.1}
 """Where wide-domain views are taken and how often: before the stairs looking up, on them going up, on the
 landing looking down, on them going down, anywhere towards a landmark, near a person."""
+CLOSE_VIEWS = {"door": 0.5, "flank": 0.5}
+"""The close domain's views: 0.35-1.2 m in front of a door (closed, ajar or open), 0.25-1.0 m beside a
+staircase's side, facing it: a door or a staircase's side filling the image looks like a wall."""
+DOMAIN_VIEWS = {"wide": VIEWS, "close": CLOSE_VIEWS}
 
 
 @dataclass(frozen=True)
@@ -54,7 +60,8 @@ class DatasetSpec:
     min_area: int = 20
     """Instances with fewer visible pixels are not annotated."""
     domain: str = "wide"
-    """"wide" (randomised shape, material, light, camera and sensor) or "basic" (the first generator)."""
+    """"wide" (randomised shape, material, light, camera and sensor), "close" (its scenes, close to doors and
+    staircase sides) or "basic" (the first generator)."""
 
 
 def instance_annotations(class_image: np.ndarray, instance_image: np.ndarray, min_area: int) -> list[dict]:
@@ -91,18 +98,36 @@ def random_view(
     return RigidTransform(turn @ pose.rotation @ tilt, pose.translation)
 
 
-def _person_centres(scene: Scene) -> list[np.ndarray]:
-    """Mean vertex of each person in the static scene."""
+def _instance_centres(scene: Scene, cls: SemanticClass) -> list[np.ndarray]:
+    """Mean vertex of each instance of a class in the static scene."""
     m = scene.static
-    person = m.tri_class == SemanticClass.PERSON
+    of_class = m.tri_class == cls
     return [
-        m.vertices[m.triangles[person & (m.tri_instance == i)]].reshape(-1, 3).mean(axis=0)
-        for i in np.unique(m.tri_instance[person])
+        m.vertices[m.triangles[of_class & (m.tri_instance == i)]].reshape(-1, 3).mean(axis=0)
+        for i in np.unique(m.tri_instance[of_class])
     ]
 
 
+def _door_spot(rng: np.random.Generator, scene: Scene) -> tuple[float, float, float, float] | None:
+    """A spot 0.35-1.2 m in front of a random door, on the room side of its wall (the nearest one), facing it;
+    None in a scene without doors."""
+    doors = _instance_centres(scene, SemanticClass.DOOR)
+    if not doors:
+        return None
+    cx, cy, _ = doors[int(rng.integers(len(doors)))]
+    x_min, x_max, y_min, y_max = scene.bounds
+    inward = min(
+        ((cx - x_min, (1.0, 0.0)), (x_max - cx, (-1.0, 0.0)), (cy - y_min, (0.0, 1.0)), (y_max - cy, (0.0, -1.0)))
+    )[1]
+    d, side = float(rng.uniform(0.35, 1.2)), float(rng.uniform(-0.4, 0.4))
+    x = cx + d * inward[0] - side * inward[1]
+    y = cy + d * inward[1] + side * inward[0]
+    return x, y, float(np.arctan2(cy - y, cx - x) + rng.normal(0, 0.3)), 0.0
+
+
 def _view_spot(rng: np.random.Generator, scene: Scene, mode: str) -> tuple[float, float, float, float]:
-    """(x, y, yaw, extra downward pitch in rad) of a view of the given kind."""
+    """(x, y, yaw, extra downward pitch in rad) of a view of the given kind (a door view in a scene without
+    doors is a roaming one)."""
     st, (x_min, x_max, y_min, y_max) = scene.stairs, scene.bounds
     half = (y_max - y_min) / 2
     on_stairs_y = st.y + float(rng.uniform(-0.3, 0.3)) * st.width
@@ -120,7 +145,14 @@ def _view_spot(rng: np.random.Generator, scene: Scene, mode: str) -> tuple[float
     if mode == "descending":
         x = float(rng.uniform(st.x0 + st.tread, st.x_top + 0.3))
         return x, on_stairs_y, float(np.pi + rng.normal(0, 0.25)), float(np.radians(rng.uniform(5, 15)))
-    people = _person_centres(scene) if mode == "person" else []
+    if mode == "flank":
+        side = float(rng.choice([-1.0, 1.0]))
+        y = st.y + side * (st.width / 2 + float(rng.uniform(0.25, 1.0)))
+        return float(rng.uniform(st.x0, st.x_top)), y, float(-side * np.pi / 2 + rng.normal(0, 0.4)), 0.0
+    spot = _door_spot(rng, scene) if mode == "door" else None
+    if spot is not None:
+        return spot
+    people = _instance_centres(scene, SemanticClass.PERSON) if mode == "person" else []
     if people:
         c = people[int(rng.integers(len(people)))]
         d, phi = float(rng.uniform(0.8, 3.5)), float(rng.uniform(-np.pi, np.pi))
@@ -132,15 +164,17 @@ def _view_spot(rng: np.random.Generator, scene: Scene, mode: str) -> tuple[float
     return x, y, float(rng.uniform(-np.pi, np.pi)), 0.0
 
 
-def varied_view(rng: np.random.Generator, scene: Scene, caster: Raycaster) -> tuple[RigidTransform, str, str]:
-    """A wide-domain camera pose T_map_link with its view kind and platform (legged, wheeled, hand-held): the
-    platform's height above the surface underneath and its pitch and roll. Spots inside the room whose column
-    holds anything above the walkable surface (clutter, a person, a railing) are drawn again (up to 20 tries; the
-    last one is kept)."""
+def varied_view(
+    rng: np.random.Generator, scene: Scene, caster: Raycaster, views: dict[str, float] = VIEWS
+) -> tuple[RigidTransform, str, str]:
+    """A wide-domain camera pose T_map_link with its view kind (drawn from ``views``' weights) and platform
+    (legged, wheeled, hand-held): the platform's height above the surface underneath and its pitch and roll. Spots
+    inside the room whose column holds anything above the walkable surface (clutter, a person, a railing) are
+    drawn again (up to 20 tries; the last one is kept)."""
     platform = str(rng.choice(list(PLATFORMS)))
     (h_lo, h_hi), (p_lo, p_hi), roll_sd = PLATFORMS[platform]
     st, (x_min, x_max, y_min, y_max) = scene.stairs, scene.bounds
-    modes, weights = list(VIEWS), np.array(list(VIEWS.values()))
+    modes, weights = list(views), np.array(list(views.values()))
     for _ in range(20):
         mode = str(rng.choice(modes, p=weights / weights.sum()))
         x, y, yaw, extra = _view_spot(rng, scene, mode)
@@ -206,7 +240,7 @@ def _scene_views(
     caster = Raycaster(scene.static)
     texture_seed = int(rng.integers(0, 2**31))
     for _ in range(n):
-        pose, mode, platform = varied_view(rng, scene, caster)
+        pose, mode, platform = varied_view(rng, scene, caster, DOMAIN_VIEWS[spec.domain])
         pose_color = pose.compose(link_to(COLOR_OFFSET))
         hits = caster.view(k, pose_color)
         color = shade(caster, hits, scene.materials, scene.lighting, texture_seed, rng, random_response(rng, k.width))
