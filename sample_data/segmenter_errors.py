@@ -4,6 +4,10 @@ python sample_data/segmenter_errors.py test-split [--model M] [--data runs/wide3
     pixel confusion of the class image on the test split (or split S; every Nth image) (% of all pixels), the
     accuracy of a perfect head at the dense head's output stride and at P3's (twice it), and of averaging the head's
     logits over the image and its mirror image
+python sample_data/segmenter_errors.py surfaces [--model M] [--data runs/wide3500] [--split S]
+    the class image's errors per true class and surface: horizontal (treads, floor), vertical (risers, a
+    staircase's sides, walls, doors) or sloped by the depth's normal against the image's up vector, and nearer or
+    farther than 1 m; what each group is labelled and its share of all errors
 python sample_data/segmenter_errors.py sample-people [--model M] [--map X]
     the sample session's floor cells labelled person (X: `semcli build-map --model M --out X`), how many lie in
     the walking person's footprint, how far the false person pixels lie behind the nearest person pixel, and
@@ -22,9 +26,11 @@ from torch.nn import functional
 
 from semcli.classes import SEGMENTATION_CLASSES, SemanticClass
 from semcli.config import REPO_ROOT
+from semcli.geometry import CameraIntrinsics
 from semcli.pipeline.register import color_depth
 from semcli.segmentation import depth_guided
 from semcli.segmentation.data import CocoSegmentation
+from semcli.segmentation.layout import PINHOLE_FIELD, UP_FIELD
 from semcli.segmentation.predictor import Predictor
 from semcli.segmentation.preprocess import depth_tensor, to_tensor
 from semcli.segmentation.semantic import ground_truth_class_image
@@ -79,6 +85,54 @@ def test_split(model: Path, data: Path, split: str, every: int) -> None:
     )
     for name, m in analyses:
         print(f"{name}: pixel accuracy {100 * np.trace(m) / m.sum():.2f}%, IoU", np.round(100 * _iou(m), 1))
+
+
+def _verticality(depth: np.ndarray, record: dict) -> np.ndarray:
+    """(H, W) |n . up| of each pixel's surface (1 horizontal, 0 vertical; central differences of the back-projected
+    depth; 0.5, "sloped", at the border and next to holes)."""
+    fx, fy, cx, cy = record[PINHOLE_FIELD]
+    h, w = depth.shape
+    points = CameraIntrinsics(w, h, fx, fy, cx, cy).back_project(depth)
+    du, dv = np.zeros_like(points), np.zeros_like(points)
+    du[:, 1:-1], dv[1:-1] = points[:, 2:] - points[:, :-2], points[2:] - points[:-2]
+    normal = np.cross(du, dv)
+    length = np.linalg.norm(normal, axis=-1)
+    cos = np.abs(normal @ np.asarray(record[UP_FIELD])) / np.maximum(length, 1e-12)
+    return np.where(length > 0, cos, 0.5)
+
+
+@torch.no_grad()
+def surfaces(model: Path, data: Path, split: str) -> None:
+    predictor = Predictor.from_checkpoint(model)
+    net, n = predictor.model, len(predictor.classes) + 1
+    gravity = predictor.cfg.semantic_head.gravity_inputs
+    ds = CocoSegmentation(data, split, predictor.classes, predictor.cfg.input_size, depth=True, gravity=gravity)
+    groups: dict[str, np.ndarray] = {}
+    errors = 0
+    for i in range(len(ds)):
+        image, target, meta = ds[i]
+        truth = ground_truth_class_image(ds.coco, meta["image_id"], ds.labels)
+        labels = dense_class_image(net(image[None], target["depth"][None])["segm"][0], truth.shape)
+        errors += int((labels != truth).sum())
+        depth = ds.load_depth(i, truth.shape)
+        assert depth is not None, f"{data} has no depth folder"
+        cos = _verticality(depth, ds.coco.imgs[meta["image_id"]])
+        kinds = {"horizontal": cos > 0.9, "vertical": cos < 0.3, "sloped": (cos >= 0.3) & (cos <= 0.9)}
+        kinds |= {"nearer 1 m": (depth > 0) & (depth < 1.0), "1 m or farther": depth >= 1.0}
+        for c, name in enumerate(NAMES[:n]):
+            for kind, where in kinds.items():
+                key = f"{name}, {kind}"
+                groups[key] = groups.get(key, np.zeros(n, np.int64)) + np.bincount(
+                    labels[(truth == c) & where], minlength=n
+                )
+    total = sum(int(v.sum()) for k, v in groups.items() if k.endswith(("horizontal", "vertical", "sloped")))
+    print(f"{split} split, {len(ds)} images; per true class and surface: % of all pixels, % wrong, labelled as",
+          ", ".join(NAMES[:n]) + " (% of the group), % of all errors")  # fmt: skip
+    for key, counts in groups.items():
+        c, size = NAMES.index(key.split(",")[0]), max(int(counts.sum()), 1)
+        wrong = size - int(counts[c])
+        print(f"{key:28s} {100 * counts.sum() / total:5.2f}  {100 * wrong / size:5.1f}  "
+              f"{np.round(100 * counts / size, 1)}  {100 * wrong / max(errors, 1):5.1f}")  # fmt: skip
 
 
 def _nearest_surface_labels(logits: torch.Tensor, depth: np.ndarray, sigma: float) -> np.ndarray:
@@ -155,6 +209,10 @@ def main() -> None:
     split.add_argument("--data", type=Path, default=REPO_ROOT / "runs" / "wide3500")
     split.add_argument("--split", default="test")
     split.add_argument("--every", type=int, default=1, help="score every Nth image of the split")
+    kinds = sub.add_parser("surfaces")
+    kinds.add_argument("--model", type=Path, default=MODEL)
+    kinds.add_argument("--data", type=Path, default=REPO_ROOT / "runs" / "wide3500")
+    kinds.add_argument("--split", default="test")
     people = sub.add_parser("sample-people")
     people.add_argument("--model", type=Path, default=MODEL)
     people.add_argument("--map", type=Path, default=None)
@@ -162,6 +220,8 @@ def main() -> None:
     torch.set_num_threads(2)
     if args.analysis == "test-split":
         test_split(args.model, args.data, args.split, args.every)
+    elif args.analysis == "surfaces":
+        surfaces(args.model, args.data, args.split)
     else:
         sample_people(args.model, args.map)
 
