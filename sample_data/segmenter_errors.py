@@ -7,7 +7,10 @@ python sample_data/segmenter_errors.py test-split [--model M] [--data runs/wide3
 python sample_data/segmenter_errors.py surfaces [--model M] [--data runs/wide3500] [--split S]
     the class image's errors per true class and surface: horizontal (treads, floor), vertical (risers, a
     staircase's sides, walls, doors) or sloped by the depth's normal against the image's up vector, and nearer or
-    farther than 1 m; what each group is labelled and its share of all errors
+    farther than 1 m; what each group is labelled and its share of all errors; the images with the most errors
+python sample_data/segmenter_errors.py offsets [--model M] [--data runs/wide3500]
+    per-class offsets added to the head's logits, fitted on the val split (coordinate search on every 2nd pixel's
+    row and column, for pixel accuracy and for mean IoU), and what they do to the test split
 python sample_data/segmenter_errors.py sample-people [--model M] [--map X]
     the sample session's floor cells labelled person (X: `semcli build-map --model M --out X`), how many lie in
     the walking person's footprint, how far the false person pixels lie behind the nearest person pixel, and
@@ -19,6 +22,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 from scipy import ndimage
@@ -108,15 +112,16 @@ def surfaces(model: Path, data: Path, split: str) -> None:
     gravity = predictor.cfg.semantic_head.gravity_inputs
     ds = CocoSegmentation(data, split, predictor.classes, predictor.cfg.input_size, depth=True, gravity=gravity)
     groups: dict[str, np.ndarray] = {}
-    errors = 0
+    wrong_per_image: list[tuple[int, float, str]] = []
     for i in range(len(ds)):
         image, target, meta = ds[i]
         truth = ground_truth_class_image(ds.coco, meta["image_id"], ds.labels)
         labels = dense_class_image(net(image[None], target["depth"][None])["segm"][0], truth.shape)
-        errors += int((labels != truth).sum())
+        record = ds.coco.imgs[meta["image_id"]]
+        wrong_per_image.append((int((labels != truth).sum()), float((labels == truth).mean()), record["file_name"]))
         depth = ds.load_depth(i, truth.shape)
         assert depth is not None, f"{data} has no depth folder"
-        cos = _verticality(depth, ds.coco.imgs[meta["image_id"]])
+        cos = _verticality(depth, record)
         kinds = {"horizontal": cos > 0.9, "vertical": cos < 0.3, "sloped": (cos >= 0.3) & (cos <= 0.9)}
         kinds |= {"nearer 1 m": (depth > 0) & (depth < 1.0), "1 m or farther": depth >= 1.0}
         for c, name in enumerate(NAMES[:n]):
@@ -125,6 +130,7 @@ def surfaces(model: Path, data: Path, split: str) -> None:
                 groups[key] = groups.get(key, np.zeros(n, np.int64)) + np.bincount(
                     labels[(truth == c) & where], minlength=n
                 )
+    errors = sum(w for w, _, _ in wrong_per_image)
     total = sum(int(v.sum()) for k, v in groups.items() if k.endswith(("horizontal", "vertical", "sloped")))
     print(f"{split} split, {len(ds)} images; per true class and surface: % of all pixels, % wrong, labelled as",
           ", ".join(NAMES[:n]) + " (% of the group), % of all errors")  # fmt: skip
@@ -133,6 +139,61 @@ def surfaces(model: Path, data: Path, split: str) -> None:
         wrong = size - int(counts[c])
         print(f"{key:28s} {100 * counts.sum() / total:5.2f}  {100 * wrong / size:5.1f}  "
               f"{np.round(100 * counts / size, 1)}  {100 * wrong / max(errors, 1):5.1f}")  # fmt: skip
+    print("images with the most wrong pixels: pixel accuracy, share of all errors")
+    for wrong, accuracy, name in sorted(wrong_per_image, reverse=True)[:8]:
+        print(f"  {name}  {100 * accuracy:5.1f}%  {100 * wrong / max(errors, 1):4.1f}%")
+
+
+@torch.no_grad()
+def _half_size_logits(model: Path, data: Path, split: str) -> tuple[np.ndarray, np.ndarray]:
+    """(N, H/2, W/2, C) float16 logits resized to the image and (N, H/2, W/2) true class ids of a split."""
+    predictor = Predictor.from_checkpoint(model)
+    gravity = predictor.cfg.semantic_head.gravity_inputs
+    ds = CocoSegmentation(data, split, predictor.classes, predictor.cfg.input_size, depth=True, gravity=gravity)
+    logits, truths = [], []
+    for i in range(len(ds)):
+        image, target, meta = ds[i]
+        out = predictor.model(image[None], target["depth"][None])["segm"][0]
+        truth = ground_truth_class_image(ds.coco, meta["image_id"], ds.labels)
+        hwc = np.ascontiguousarray(out.float().permute(1, 2, 0).numpy())
+        up = cv2.resize(hwc, truth.shape[::-1], interpolation=cv2.INTER_LINEAR)  # as dense_class_image
+        logits.append(up[::2, ::2].astype(np.float16))
+        truths.append(truth[::2, ::2])
+    return np.stack(logits), np.stack(truths)
+
+
+def _scores(logits: np.ndarray, truth: np.ndarray, offsets: np.ndarray) -> tuple[float, np.ndarray]:
+    n = logits.shape[-1]
+    m = _confusion(truth, (logits + offsets).argmax(-1), n)
+    return float(np.trace(m) / m.sum()), _iou(m)
+
+
+def offsets(model: Path, data: Path) -> None:
+    val_logits, val_truth = _half_size_logits(model, data, "val")
+    test_logits, test_truth = _half_size_logits(model, data, "test")
+    n = val_logits.shape[-1]
+    flat_l, flat_t = val_logits.reshape(-1, n).astype(np.float32), val_truth.ravel()
+    for objective in ("pixel accuracy", "mean IoU"):
+
+        def score(b: np.ndarray, objective: str = objective) -> float:
+            accuracy, iou = _scores(flat_l, flat_t, b)
+            return accuracy if objective == "pixel accuracy" else float(iou.mean())
+
+        best, b = score(np.zeros(n, np.float32)), np.zeros(n, np.float32)
+        for step in (0.5, 0.2, 0.1, 0.05):
+            improved = True
+            while improved:
+                improved = False
+                for c, d in [(c, d) for c in range(1, n) for d in (-step, step)]:
+                    trial = b.copy()
+                    trial[c] += d
+                    if (s := score(trial)) > best + 1e-7:
+                        best, b, improved = s, trial, True
+        print(f"for {objective}: offsets {np.round(b, 2)} ({', '.join(NAMES[:n])})")
+        for split, (lg, tr) in {"val": (val_logits, val_truth), "test": (test_logits, test_truth)}.items():
+            (a0, i0), (a1, i1) = (_scores(lg.astype(np.float32), tr, o) for o in (np.zeros(n, np.float32), b))
+            print(f"  {split}: pixel accuracy {100 * a0:.2f} -> {100 * a1:.2f}%, IoU {np.round(100 * i0, 1)} -> "
+                  f"{np.round(100 * i1, 1)}")  # fmt: skip
 
 
 def _nearest_surface_labels(logits: torch.Tensor, depth: np.ndarray, sigma: float) -> np.ndarray:
@@ -213,6 +274,9 @@ def main() -> None:
     kinds.add_argument("--model", type=Path, default=MODEL)
     kinds.add_argument("--data", type=Path, default=REPO_ROOT / "runs" / "wide3500")
     kinds.add_argument("--split", default="test")
+    offset = sub.add_parser("offsets")
+    offset.add_argument("--model", type=Path, default=MODEL)
+    offset.add_argument("--data", type=Path, default=REPO_ROOT / "runs" / "wide3500")
     people = sub.add_parser("sample-people")
     people.add_argument("--model", type=Path, default=MODEL)
     people.add_argument("--map", type=Path, default=None)
@@ -222,6 +286,8 @@ def main() -> None:
         test_split(args.model, args.data, args.split, args.every)
     elif args.analysis == "surfaces":
         surfaces(args.model, args.data, args.split)
+    elif args.analysis == "offsets":
+        offsets(args.model, args.data)
     else:
         sample_people(args.model, args.map)
 
