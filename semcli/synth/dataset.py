@@ -108,10 +108,11 @@ def _instance_centres(scene: Scene, cls: SemanticClass) -> list[np.ndarray]:
     ]
 
 
-def _door_spot(rng: np.random.Generator, scene: Scene) -> tuple[float, float, float, float] | None:
-    """A spot 0.35-1.2 m in front of a random door, on the room side of its wall (the nearest one), facing it;
-    None in a scene without doors."""
-    doors = _instance_centres(scene, SemanticClass.DOOR)
+def _door_spot(
+    rng: np.random.Generator, scene: Scene, doors: list[np.ndarray]
+) -> tuple[float, float, float, float] | None:
+    """A spot 0.35-1.2 m in front of a random one of ``doors`` (centres), on the room side of its wall (the nearest
+    one), facing it; None without doors."""
     if not doors:
         return None
     cx, cy, _ = doors[int(rng.integers(len(doors)))]
@@ -125,9 +126,11 @@ def _door_spot(rng: np.random.Generator, scene: Scene) -> tuple[float, float, fl
     return x, y, float(np.arctan2(cy - y, cx - x) + rng.normal(0, 0.3)), 0.0
 
 
-def _view_spot(rng: np.random.Generator, scene: Scene, mode: str) -> tuple[float, float, float, float]:
-    """(x, y, yaw, extra downward pitch in rad) of a view of the given kind (a door view in a scene without
-    doors is a roaming one)."""
+def _view_spot(
+    rng: np.random.Generator, scene: Scene, mode: str, centres: dict[SemanticClass, list[np.ndarray]]
+) -> tuple[float, float, float, float]:
+    """(x, y, yaw, extra downward pitch in rad) of a view of the given kind (a door or person view in a scene
+    without one is a roaming one); ``centres``: the scene's door and person centres."""
     st, (x_min, x_max, y_min, y_max) = scene.stairs, scene.bounds
     half = (y_max - y_min) / 2
     on_stairs_y = st.y + float(rng.uniform(-0.3, 0.3)) * st.width
@@ -149,10 +152,10 @@ def _view_spot(rng: np.random.Generator, scene: Scene, mode: str) -> tuple[float
         side = float(rng.choice([-1.0, 1.0]))
         y = st.y + side * (st.width / 2 + float(rng.uniform(0.25, 1.0)))
         return float(rng.uniform(st.x0, st.x_top)), y, float(-side * np.pi / 2 + rng.normal(0, 0.4)), 0.0
-    spot = _door_spot(rng, scene) if mode == "door" else None
+    spot = _door_spot(rng, scene, centres[SemanticClass.DOOR]) if mode == "door" else None
     if spot is not None:
         return spot
-    people = _instance_centres(scene, SemanticClass.PERSON) if mode == "person" else []
+    people = centres[SemanticClass.PERSON] if mode == "person" else []
     if people:
         c = people[int(rng.integers(len(people)))]
         d, phi = float(rng.uniform(0.8, 3.5)), float(rng.uniform(-np.pi, np.pi))
@@ -175,9 +178,10 @@ def varied_view(
     (h_lo, h_hi), (p_lo, p_hi), roll_sd = PLATFORMS[platform]
     st, (x_min, x_max, y_min, y_max) = scene.stairs, scene.bounds
     modes, weights = list(views), np.array(list(views.values()))
+    centres = {cls: _instance_centres(scene, cls) for cls in (SemanticClass.DOOR, SemanticClass.PERSON)}
     for _ in range(20):
         mode = str(rng.choice(modes, p=weights / weights.sum()))
-        x, y, yaw, extra = _view_spot(rng, scene, mode)
+        x, y, yaw, extra = _view_spot(rng, scene, mode, centres)
         if not (x_min + 0.25 < x < x_max - 0.25 and y_min + 0.25 < y < y_max - 0.25):
             continue
         ground = surface_height(st, x, y)
