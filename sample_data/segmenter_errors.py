@@ -30,6 +30,7 @@ from torch.nn import functional
 
 from semcli.classes import SEGMENTATION_CLASSES, SemanticClass
 from semcli.config import REPO_ROOT
+from semcli.errors import InputError
 from semcli.geometry import CameraIntrinsics
 from semcli.pipeline.register import color_depth
 from semcli.segmentation import depth_guided
@@ -56,12 +57,20 @@ def _iou(m: np.ndarray) -> np.ndarray:
     return np.diag(m) / np.maximum(m.sum(0) + m.sum(1) - np.diag(m), 1)
 
 
-@torch.no_grad()
-def test_split(model: Path, data: Path, split: str, every: int) -> None:
+def _model_and_split(model: Path, data: Path, split: str) -> tuple[Predictor, CocoSegmentation]:
+    """The checkpoint's predictor and a split of a data set with depth (and gravity, for a gravity-aware head)."""
     predictor = Predictor.from_checkpoint(model)
-    net, n = predictor.model, len(predictor.classes) + 1
     gravity = predictor.cfg.semantic_head.gravity_inputs
     ds = CocoSegmentation(data, split, predictor.classes, predictor.cfg.input_size, depth=True, gravity=gravity)
+    if not ds.has_depth:
+        raise InputError(f"{data}: no depth beside the {split} images; the analyses need it")
+    return predictor, ds
+
+
+@torch.no_grad()
+def test_split(model: Path, data: Path, split: str, every: int) -> None:
+    predictor, ds = _model_and_split(model, data, split)
+    net, n = predictor.model, len(predictor.classes) + 1
     plain, flipped, oracle, oracle_p3 = (np.zeros((n, n), np.int64) for _ in range(4))
     indices = range(0, len(ds), every)
     for i in indices:
@@ -107,12 +116,13 @@ def _verticality(depth: np.ndarray, record: dict) -> np.ndarray:
 
 @torch.no_grad()
 def surfaces(model: Path, data: Path, split: str) -> None:
-    predictor = Predictor.from_checkpoint(model)
+    predictor, ds = _model_and_split(model, data, split)
+    if not ds.has_gravity:
+        raise InputError(f"{ds.files.annotations}: image records without an up vector and pinhole; surfaces needs them")
     net, n = predictor.model, len(predictor.classes) + 1
-    gravity = predictor.cfg.semantic_head.gravity_inputs
-    ds = CocoSegmentation(data, split, predictor.classes, predictor.cfg.input_size, depth=True, gravity=gravity)
     groups: dict[str, np.ndarray] = {}
     wrong_per_image: list[tuple[int, float, str]] = []
+    total = 0
     for i in range(len(ds)):
         image, target, meta = ds[i]
         truth = ground_truth_class_image(ds.coco, meta["image_id"], ds.labels)
@@ -120,7 +130,8 @@ def surfaces(model: Path, data: Path, split: str) -> None:
         record = ds.coco.imgs[meta["image_id"]]
         wrong_per_image.append((int((labels != truth).sum()), float((labels == truth).mean()), record["file_name"]))
         depth = ds.load_depth(i, truth.shape)
-        assert depth is not None, f"{data} has no depth folder"
+        assert depth is not None  # _model_and_split checked the depth folder
+        total += truth.size
         cos = _verticality(depth, record)
         kinds = {"horizontal": cos > 0.9, "vertical": cos < 0.3, "sloped": (cos >= 0.3) & (cos <= 0.9)}
         kinds |= {"nearer 1 m": (depth > 0) & (depth < 1.0), "1 m or farther": depth >= 1.0}
@@ -131,7 +142,6 @@ def surfaces(model: Path, data: Path, split: str) -> None:
                     labels[(truth == c) & where], minlength=n
                 )
     errors = sum(w for w, _, _ in wrong_per_image)
-    total = sum(int(v.sum()) for k, v in groups.items() if k.endswith(("horizontal", "vertical", "sloped")))
     print(f"{split} split, {len(ds)} images; per true class and surface: % of all pixels, % wrong, labelled as",
           ", ".join(NAMES[:n]) + " (% of the group), % of all errors")  # fmt: skip
     for key, counts in groups.items():
@@ -146,10 +156,8 @@ def surfaces(model: Path, data: Path, split: str) -> None:
 
 @torch.no_grad()
 def _half_size_logits(model: Path, data: Path, split: str) -> tuple[np.ndarray, np.ndarray]:
-    """(N, H/2, W/2, C) float16 logits resized to the image and (N, H/2, W/2) true class ids of a split."""
-    predictor = Predictor.from_checkpoint(model)
-    gravity = predictor.cfg.semantic_head.gravity_inputs
-    ds = CocoSegmentation(data, split, predictor.classes, predictor.cfg.input_size, depth=True, gravity=gravity)
+    """(N, H/2, W/2, C) float32 logits resized to the image and (N, H/2, W/2) true class ids of a split."""
+    predictor, ds = _model_and_split(model, data, split)
     logits, truths = [], []
     for i in range(len(ds)):
         image, target, meta = ds[i]
@@ -157,7 +165,7 @@ def _half_size_logits(model: Path, data: Path, split: str) -> tuple[np.ndarray, 
         truth = ground_truth_class_image(ds.coco, meta["image_id"], ds.labels)
         hwc = np.ascontiguousarray(out.float().permute(1, 2, 0).numpy())
         up = cv2.resize(hwc, truth.shape[::-1], interpolation=cv2.INTER_LINEAR)  # as dense_class_image
-        logits.append(up[::2, ::2].astype(np.float16))
+        logits.append(up[::2, ::2])
         truths.append(truth[::2, ::2])
     return np.stack(logits), np.stack(truths)
 
@@ -169,10 +177,10 @@ def _scores(logits: np.ndarray, truth: np.ndarray, offsets: np.ndarray) -> tuple
 
 
 def offsets(model: Path, data: Path) -> None:
-    val_logits, val_truth = _half_size_logits(model, data, "val")
-    test_logits, test_truth = _half_size_logits(model, data, "test")
+    splits = {split: _half_size_logits(model, data, split) for split in ("val", "test")}
+    val_logits, val_truth = splits["val"]
     n = val_logits.shape[-1]
-    flat_l, flat_t = val_logits.reshape(-1, n).astype(np.float32), val_truth.ravel()
+    flat_l, flat_t = val_logits.reshape(-1, n), val_truth.ravel()
     for objective in ("pixel accuracy", "mean IoU"):
 
         def score(b: np.ndarray, objective: str = objective) -> float:
@@ -190,8 +198,8 @@ def offsets(model: Path, data: Path) -> None:
                     if (s := score(trial)) > best + 1e-7:
                         best, b, improved = s, trial, True
         print(f"for {objective}: offsets {np.round(b, 2)} ({', '.join(NAMES[:n])})")
-        for split, (lg, tr) in {"val": (val_logits, val_truth), "test": (test_logits, test_truth)}.items():
-            (a0, i0), (a1, i1) = (_scores(lg.astype(np.float32), tr, o) for o in (np.zeros(n, np.float32), b))
+        for split, (lg, tr) in splits.items():
+            (a0, i0), (a1, i1) = (_scores(lg, tr, o) for o in (np.zeros(n, np.float32), b))
             print(f"  {split}: pixel accuracy {100 * a0:.2f} -> {100 * a1:.2f}%, IoU {np.round(100 * i0, 1)} -> "
                   f"{np.round(100 * i1, 1)}")  # fmt: skip
 
@@ -265,23 +273,27 @@ def sample_people(model: Path, map_dir: Path | None) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="analysis", required=True)
-    split = sub.add_parser("test-split")
-    split.add_argument("--model", type=Path, default=MODEL)
-    split.add_argument("--data", type=Path, default=REPO_ROOT / "runs" / "wide3500")
-    split.add_argument("--split", default="test")
+    with_model = argparse.ArgumentParser(add_help=False)
+    with_model.add_argument("--model", type=Path, default=MODEL)
+    with_data = argparse.ArgumentParser(add_help=False, parents=[with_model])
+    with_data.add_argument("--data", type=Path, default=REPO_ROOT / "runs" / "wide3500")
+    with_split = argparse.ArgumentParser(add_help=False, parents=[with_data])
+    with_split.add_argument("--split", default="test")
+    split = sub.add_parser("test-split", parents=[with_split])
     split.add_argument("--every", type=int, default=1, help="score every Nth image of the split")
-    kinds = sub.add_parser("surfaces")
-    kinds.add_argument("--model", type=Path, default=MODEL)
-    kinds.add_argument("--data", type=Path, default=REPO_ROOT / "runs" / "wide3500")
-    kinds.add_argument("--split", default="test")
-    offset = sub.add_parser("offsets")
-    offset.add_argument("--model", type=Path, default=MODEL)
-    offset.add_argument("--data", type=Path, default=REPO_ROOT / "runs" / "wide3500")
-    people = sub.add_parser("sample-people")
-    people.add_argument("--model", type=Path, default=MODEL)
+    sub.add_parser("surfaces", parents=[with_split])
+    sub.add_parser("offsets", parents=[with_data])
+    people = sub.add_parser("sample-people", parents=[with_model])
     people.add_argument("--map", type=Path, default=None)
     args = parser.parse_args()
     torch.set_num_threads(2)
+    try:
+        _run(args)
+    except InputError as error:
+        raise SystemExit(f"error: {error}") from None
+
+
+def _run(args: argparse.Namespace) -> None:
     if args.analysis == "test-split":
         test_split(args.model, args.data, args.split, args.every)
     elif args.analysis == "surfaces":
