@@ -47,17 +47,22 @@ noisy_session:                    # mapped with --set fusion.registration=true (
 # `make demo` semantic cell accuracy >= 90% (95.2%), ground IoU >= 90% (94.8%) and stairs IoU >= 85% (96.1%; the
 # RGB head before it 94.4 / 93.9 / 90.8%, and a
 # replay of that one's training on another machine 74.8% stairs IoU: sample_data/README.md), the seed-11 session
-# >= 85% (94.7%). Not met: person/door >= 50% (20.6 / 0%; with the recorded labels the map's person IoU is 40.9%:
-# the bar is beyond the fusion, not only the segmenter); the test split's mask mAP >= 35% (8.5%), AP50 >= 65%
-# (17.1%), per-pixel semantic accuracy >= 92% (91.3%; sample_data/README.md records where the training runs stand). The
+# >= 85% (94.7%), the test split's mask mAP >= 35% by the class image's regions as instances (36.4%, since the
+# nineteenth session; the prototype masks 8.5%). Not met: person/door >= 50% (20.6 / 0%; with the recorded labels
+# the map's person IoU is 40.9%: the bar is beyond the fusion, not only the segmenter); the test split's mask AP50
+# >= 65% (regions 52.1%, prototype masks 17.1%), per-pixel semantic accuracy >= 92% (91.6% upsampled guided by depth
+# as build-map does, 91.3% bilinear; sample_data/README.md records where the training runs stand). The
 # bars below are not the measured figures minus a margin: each says what a map user relies on, against references
 # that do not come from the model:
 # - unseen_scenes: `semcli synth --dataset D --seed 7 --split 0,0,60` (wide domain, scenes never in training,
 #   which used seed 2), `semcli eval --model sample_data/segmenter.pt --data D --split test`. Labelling every
 #   pixel ground scores pixel accuracy 0.485 and ground IoU 0.485 there (README, "Segmentation", gives the
-#   command): the bars ask a clear margin over that (pixel accuracy 0.65; measured 0.941, the RGB head 0.807).
+#   command): the bars ask a clear margin over that (pixel accuracy 0.65; measured 0.945, the RGB head 0.807).
 #   Mask/box mAP bars only say "detects instances at all" (an untrained model scores 0); stairs IoU >= 0.2 says
 #   "labels a good part of the stairs" (a floor finder, as every model before the fifth session's, scores 0).
+#   Region AP50 (the class image's regions as instances, class_regions.py) >= 0.5 for ground and stairs: COCO's
+#   match criterion, so the floor and the staircase are found as instances more often than not at good precision
+#   (measured 75.6 / 75.9%; the prototype masks' AP50 61.0 / 14.5%).
 # - demo_map: `semcli build-map` on the sample session (make demo), scored against its ground-truth class grid.
 #   Cell accuracy >= 0.855 is what labelling every cell ground scores (command in README: the floor dominates the
 #   scene), so below it the class layer tells a robot less than "everything is floor"; stairs IoU >= 0.5 is COCO's
@@ -89,6 +94,7 @@ segmenter:
     stairs_iou: 0.2
     mask_map: 0.01
     box_map: 0.02
+    region_ap50: {ground: 0.5, stairs: 0.5}
   real_bag:  # the README's bag command; a wall corner, every cell should be obstacle: a wall mapped as stairs would
     # send a robot up it. Measured 8.8% stairs, 78.0% obstacle; the heads without gravity 17-19% / 68-73%.
     stairs_share_max: 0.15

@@ -105,9 +105,13 @@ def test_shipped_checkpoint_semantic_metrics_in_metrics_json(
     with pytest.raises(SystemExit) as exit_info:
         main()
     assert exit_info.value.code in (0, None)
-    semantic = json.loads((out / "metrics.json").read_text())["semantic"]
+    report = json.loads((out / "metrics.json").read_text())
+    semantic = report["semantic"]
     assert set(semantic["iou"]) == {"background", *SEGMENTATION_CLASSES}
     values = [semantic["pixel_accuracy"], *(v for v in semantic["iou"].values() if v is not None)]
     assert all(math.isfinite(v) and 0.0 <= v <= 1.0 for v in values)
     assert semantic["iou"]["background"] is not None and semantic["iou"]["ground"] is not None
-    assert "pixel IoU" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "pixel IoU" in printed and "region AP" in printed
+    assert report["region_mask"]["per_class"].keys() == set(SEGMENTATION_CLASSES)  # the shipped head's regions
+    assert (out / "results_regions.json").is_file()

@@ -43,6 +43,8 @@ def test_the_shipped_segmenter_keeps_its_quality_on_unseen_scenes(unseen_scenes:
     assert semantic["iou"]["stairs"] >= bars["stairs_iou"]
     assert unseen_scenes["mask"]["map"] >= bars["mask_map"]
     assert unseen_scenes["box"]["map"] >= bars["box_map"]
+    for name, bar in bars["region_ap50"].items():
+        assert unseen_scenes["region_mask"]["per_class"][name]["AP50"] >= bar, name
 
 
 def test_the_demo_map_made_with_the_shipped_segmenter_finds_the_floor_and_stairs(tmp_path: Path) -> None:

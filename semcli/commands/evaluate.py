@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 
+from semcli.config import SegmenterConfig
 from semcli.errors import InputError
 from semcli.notices import warn
 
@@ -19,6 +20,13 @@ SCORE = typer.Option(0.05, "--score-threshold", help="Lowest detection score kep
 WARMUP = typer.Option(3, "--warmup", min=0, help="Untimed warm-up runs before timing.")
 DEVICE = typer.Option("cpu", "--device", help="cpu or cuda[:N].")
 THREADS = typer.Option(None, "--threads", help="torch CPU threads (default: torch's).")
+GUIDE = typer.Option(
+    SegmenterConfig().depth_guide,
+    "--depth-guide",
+    min=0.0,
+    help="Relative depth scale of the class image's depth-guided upsampling, as build-map's segmenter.depth_guide "
+    "(0: plain bilinear; sets without depth: bilinear).",
+)
 
 
 def command(
@@ -30,10 +38,12 @@ def command(
     warmup: int = WARMUP,
     device: str = DEVICE,
     threads: int = THREADS,
+    depth_guide: float = GUIDE,
 ) -> None:
-    """Evaluate a segmentation checkpoint: mAP@[.5:.95], AP50, AP75 and per-class AP / AP50 for masks and boxes,
-    the class image's per-pixel accuracy and IoU (as build-map makes it), ms per image (median, p90; model and
-    post-processing apart); writes metrics.json, COCO results, PR curves."""
+    """Evaluate a segmentation checkpoint: mAP@[.5:.95], AP50, AP75 and per-class AP / AP50 for masks and boxes
+    (and for the class image's regions as instances, with a dense head), the class image's per-pixel accuracy and
+    IoU (as build-map makes it), ms per image (median, p90; model and post-processing apart); writes
+    metrics.json, COCO results, PR curves."""
     import torch  # loaded here, not at import, so the CLI starts fast
 
     from semcli.segmentation.data import CocoSegmentation, default_eval_split
@@ -58,7 +68,7 @@ def command(
     depth, gravity = predictor.cfg.semantic_head.depth_inputs, predictor.cfg.semantic_head.gravity_inputs
     dataset = CocoSegmentation(data, split, predictor.classes, predictor.cfg.input_size, depth=depth, gravity=gravity)
     metrics, inference = evaluate(
-        predictor.model, dataset, score_threshold=score_threshold, warmup=warmup, device=device
+        predictor.model, dataset, score_threshold=score_threshold, warmup=warmup, device=device, depth_guide=depth_guide
     )
     if depth and not dataset.has_depth:
         warn(
@@ -86,6 +96,7 @@ def command(
             "category_ids": {predictor.classes[k]: v for k, v in sorted(dataset.category_ids().items())},
             "images": len(dataset),
             "depth_input": depth and dataset.has_depth,
+            "depth_guide": depth_guide if dataset.has_depth else 0.0,
             "device": device,
         },
         semantic,
@@ -99,4 +110,10 @@ def command(
         f"post-processing {speed['post_ms_median']:.1f} / {speed['post_ms_p90']:.1f}, "
         f"total {speed['total_ms_median']:.1f} / {speed['total_ms_p90']:.1f}"
     )
-    console.print(f"wrote {out / 'metrics.json'}, results_segm.json, results_bbox.json, pr_curve.png")
+    if "regions" in metrics:
+        console.print(
+            "region AP: the class image's connected regions as instances (ground split where its height jumps), "
+            "scored by the head's mean probability"
+        )
+    regions = ", results_regions.json" if "regions" in metrics else ""
+    console.print(f"wrote {out / 'metrics.json'}, results_segm.json, results_bbox.json{regions}, pr_curve.png")

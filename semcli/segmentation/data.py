@@ -250,16 +250,21 @@ class CocoSegmentation(Dataset):
         grid = np.zeros((g, g), np.float32) if depth is None else depth_grid(depth, self.input_size)
         if self.depth_noise and depth is not None:
             grid = corrupt_depth(grid, np.random.default_rng([self.seed, self.epoch, index, 1]))
-        info = self.coco.imgs[self.image_ids[index]]
         up, camera = None, None
-        if self.gravity and _sees_gravity(info):
-            up, camera = (
-                np.asarray(info[UP_FIELD], np.float64),
-                CameraIntrinsics(shape[1], shape[0], *info[PINHOLE_FIELD]),
-            )
+        seen = self.camera_pose(index, shape) if self.gravity else None
+        if seen is not None:
+            up, camera = seen
             if self.depth_noise:
                 up = corrupt_up(up, np.random.default_rng([self.seed, self.epoch, index, 2]))
         return torch.from_numpy(depth_input(grid, self.gravity, up, camera))
+
+    def camera_pose(self, index: int, shape: tuple[int, int]) -> tuple[np.ndarray, CameraIntrinsics] | None:
+        """The up vector (camera optical frame) and pinhole of an image of ``shape`` from its record; None for a
+        record without them (COCO's)."""
+        info = self.coco.imgs[self.image_ids[index]]
+        if not _sees_gravity(info):
+            return None
+        return np.asarray(info[UP_FIELD], np.float64), CameraIntrinsics(shape[1], shape[0], *info[PINHOLE_FIELD])
 
     def __getitem__(self, index: int) -> tuple[torch.Tensor, dict[str, torch.Tensor], dict[str, int]]:
         rgb, sample = self.load(index)

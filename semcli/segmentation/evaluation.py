@@ -1,5 +1,6 @@
-"""COCO mask and box AP through faster-coco-eval, per-pixel semantic accuracy / IoU of the class image build-map
-uses, and inference timing (model and post-processing apart).
+"""COCO mask and box AP through faster-coco-eval (of the prototype masks and, with a dense head, of the class
+image's regions: class_regions.py), per-pixel semantic accuracy / IoU of the class image build-map uses, and
+inference timing (model and post-processing apart).
 
 Ground truth and results keep the data set's own image and category ids, so pycocotools scores the written results
 files against the original annotation file; only the categories the model knows (matched by name) are scored.
@@ -27,10 +28,12 @@ from rich.table import Table
 
 from semcli.atomic import atomic_path, write_json
 from semcli.config import SegmenterConfig
+from semcli.segmentation.class_regions import class_regions, pixel_heights
 from semcli.segmentation.data import CocoSegmentation
-from semcli.segmentation.postprocess import postprocess
+from semcli.segmentation.postprocess import Detections, postprocess
 from semcli.segmentation.predictor import class_image, painted_labels
 from semcli.segmentation.semantic import confusion, ground_truth_class_image, semantic_metrics
+from semcli.segmentation.semantic_head import label_probability
 from semcli.segmentation.yolact import Yolact
 
 
@@ -115,14 +118,16 @@ def detection_results(
 
 @dataclass
 class Inference:
-    """Results of a model over a data set: COCO result dicts, per-image timings in milliseconds and the pixel
-    confusion matrix of the class image (ids: 0 background, class index + 1)."""
+    """Results of a model over a data set: COCO result dicts (the prototype masks' boxes and masks, and with a dense
+    head the class image's regions), per-image timings in milliseconds and the pixel confusion matrix of the class
+    image (ids: 0 background, class index + 1)."""
 
     box_results: list[dict[str, Any]]
     mask_results: list[dict[str, Any]]
     model_ms: list[float]
     post_ms: list[float]
     confusion: np.ndarray | None = None
+    region_results: list[dict[str, Any]] = field(default_factory=list)
 
 
 @torch.no_grad()
@@ -136,12 +141,15 @@ def run_inference(
     warmup: int = 0,
     device: str = "cpu",
     class_threshold: float = SegmenterConfig().score_threshold,
+    depth_guide: float = SegmenterConfig().depth_guide,
 ) -> Inference:
     """Predict every image of dataset (one at a time, eval mode); masks at the original image size.
 
     The first image is run warmup extra times untimed first, so timings exclude one-off start-up costs. The class
     image is made as build-map's model segmenter makes it (predictor.class_image), from detections above
-    class_threshold.
+    class_threshold, upsampled guided by the set's depth (``depth_guide``, build-map's default); with a dense
+    head its regions are instances too (class_regions, the ground's split at height jumps where the set has depth,
+    an up vector and a pinhole).
     """
     was_training = model.training
     model.eval()
@@ -170,10 +178,26 @@ def run_inference(
         size = (meta["height"], meta["width"])
         kept = postprocess(preds, [size], class_threshold, top_k, nms_iou, labels=painted)[0]
         truth = ground_truth_class_image(dataset.coco, meta["image_id"], dataset.labels)
-        predicted = class_image(preds, kept, size, model.cfg, dataset.classes)
+        depth_image = dataset.load_depth(index, size)
+        predicted = class_image(preds, kept, size, model.cfg, dataset.classes, depth_image, depth_guide)
         out.confusion += confusion(truth, predicted, num_ids)
+        if model.cfg.semantic_head.convs and "segm" in preds:
+            regions = _regions(dataset, index, preds["segm"][0], predicted, depth_image)
+            out.region_results += detection_results(
+                meta["image_id"], regions.labels, regions.scores, regions.boxes, regions.masks, category_ids
+            )[1]
     model.train(was_training)
     return out
+
+
+def _regions(
+    dataset: CocoSegmentation, index: int, logits: torch.Tensor, predicted: np.ndarray, depth: np.ndarray | None
+) -> Detections:
+    """The regions of one image's class image, scored by the head's probabilities (``logits``), the level classes
+    split at height jumps where the set has the image's depth and camera pose."""
+    pose = dataset.camera_pose(index, predicted.shape)
+    heights = None if depth is None or pose is None else pixel_heights(depth, *pose)
+    return class_regions(predicted, label_probability(logits, predicted), dataset.classes, heights)
 
 
 def speed_summary(inference: Inference) -> dict[str, float]:
@@ -194,14 +218,17 @@ def semantic_summary(inference: Inference, classes: list[str]) -> dict[str, Any]
 
 
 def evaluate(model: Yolact, dataset: CocoSegmentation, **kwargs: Any) -> tuple[dict[str, ApMetrics], Inference]:
-    """Mask ("segm") and box ("bbox") AP of a model on a data set, with the inference that produced them; per-class
-    AP in the model's class order (None for classes without ground truth). The ground truth is checked first."""
+    """Mask ("segm") and box ("bbox") AP of a model on a data set, and with a dense head the mask AP of the class
+    image's regions ("regions"), with the inference that produced them; per-class AP in the model's class order
+    (None for classes without ground truth). The ground truth is checked first."""
     gt = dataset.ground_truth()
     inference = run_inference(model, dataset, **kwargs)
     metrics = {
         "segm": coco_ap(gt, inference.mask_results, "segm"),
         "bbox": coco_ap(gt, inference.box_results, "bbox"),
     }
+    if model.cfg.semantic_head.convs:
+        metrics["regions"] = coco_ap(gt, inference.region_results, "segm")
     for m in metrics.values():
         m.per_class = {name: m.per_class.get(name, {"AP": None, "AP50": None}) for name in dataset.classes}
     return metrics, inference
@@ -212,25 +239,29 @@ def _fmt(value: float | None) -> str:
 
 
 def wide_console() -> Console:
-    """A console at least 120 columns wide, so tables stay readable when output goes to a file or pipe."""
-    return Console(width=max(120, Console().width))
+    """A console at least 132 columns wide, so tables stay readable when output goes to a file or pipe."""
+    return Console(width=max(132, Console().width))
 
 
 def metrics_table(metrics: dict[str, ApMetrics], title: str, semantic: dict[str, Any] | None = None) -> Table:
     """A rich table: one row per class plus 'all', mask and box AP / AP50 (and AP75 for all), in percent; with
-    semantic metrics also the class image's pixel IoU per class (and a background row) and its pixel accuracy."""
+    ``metrics["regions"]`` also the class regions' mask AP / AP50, with semantic metrics the class image's pixel IoU
+    per class (and a background row) and its pixel accuracy."""
     table = Table(title=title)
+    segm, bbox, regions = metrics["segm"], metrics["bbox"], metrics.get("regions")
     columns = ["class", "mask AP", "mask AP50", "mask AP75", "box AP", "box AP50", "box AP75"]
+    columns += ["region AP", "region AP50"] if regions else []
     for col in columns + (["pixel IoU"] if semantic else []):
         table.add_column(col, justify="left" if col == "class" else "right")
-    segm, bbox = metrics["segm"], metrics["bbox"]
     iou = semantic["iou"] if semantic else {}
     if semantic:
-        table.add_row("background", "", "", "", "", "", "", _fmt(iou.get("background")))
+        table.add_row("background", *[""] * (len(columns) - 1), _fmt(iou.get("background")))
     for name in segm.per_class:
         m, b = segm.per_class[name], bbox.per_class[name]
+        region = [_fmt(regions.per_class[name]["AP"]), _fmt(regions.per_class[name]["AP50"])] if regions else []
         pixel_iou = [_fmt(iou.get(name))] if semantic else []
-        table.add_row(name, _fmt(m["AP"]), _fmt(m["AP50"]), "", _fmt(b["AP"]), _fmt(b["AP50"]), "", *pixel_iou)
+        table.add_row(name, _fmt(m["AP"]), _fmt(m["AP50"]), "", _fmt(b["AP"]), _fmt(b["AP50"]), "", *region, *pixel_iou)
+    region_all = [_fmt(regions.map), _fmt(regions.ap50)] if regions else []
     accuracy = [f"acc {_fmt(semantic['pixel_accuracy'])}"] if semantic else []
     table.add_row(
         "[bold]all (mAP@[.5:.95])[/]",
@@ -240,6 +271,7 @@ def metrics_table(metrics: dict[str, ApMetrics], title: str, semantic: dict[str,
         _fmt(bbox.map),
         _fmt(bbox.ap50),
         _fmt(bbox.ap75),
+        *region_all,
         *accuracy,
         end_section=True,
     )
@@ -247,11 +279,12 @@ def metrics_table(metrics: dict[str, ApMetrics], title: str, semantic: dict[str,
 
 
 def plot_pr_curves(metrics: dict[str, ApMetrics], path: Path) -> None:
-    """Class-mean precision-recall curves at IoU 0.5 and 0.75 for masks and boxes, as a PNG (atomic)."""
+    """Class-mean precision-recall curves at IoU 0.5 and 0.75 for masks, boxes and class regions, as a PNG
+    (atomic)."""
     fig, ax = plt.subplots(figsize=(6, 4.5))
-    for kind, label in (("segm", "mask"), ("bbox", "box")):
-        m = metrics[kind]
-        if m.recall:
+    for kind, label in (("segm", "mask"), ("bbox", "box"), ("regions", "region")):
+        m = metrics.get(kind)
+        if m is not None and m.recall:
             ax.plot(m.recall, m.precision50, label=f"{label} IoU 0.5 (AP50 {100 * m.ap50:.1f})")
             ax.plot(m.recall, m.precision75, "--", label=f"{label} IoU 0.75 (AP75 {100 * m.ap75:.1f})")
     ax.set(xlabel="recall", ylabel="precision (mean over classes)", xlim=(0, 1), ylim=(0, 1.02), title="PR curves")
@@ -271,9 +304,12 @@ def write_report(
     semantic: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Write metrics.json (with the semantic metrics when given), results_segm.json / results_bbox.json (COCO
-    results) and pr_curve.png into out_dir."""
+    results; with regions also results_regions.json) and pr_curve.png into out_dir."""
     payload = {**extra, "speed_ms": speed_summary(inference)}
     payload.update({"mask": asdict(metrics["segm"]), "box": asdict(metrics["bbox"])})
+    if "regions" in metrics:
+        payload["region_mask"] = asdict(metrics["regions"])
+        write_json(out_dir / "results_regions.json", inference.region_results)
     if semantic is not None:
         payload["semantic"] = semantic
     write_json(out_dir / "results_segm.json", inference.mask_results)

@@ -137,15 +137,31 @@ def class_targets(masks: Tensor, labels: Tensor, size: tuple[int, int]) -> Tenso
     return functional.interpolate(ids[None, None].float(), size=size, mode="nearest-exact")[0, 0].long()
 
 
+def _upsampled_logits(logits: Tensor, shape: tuple[int, int]) -> np.ndarray:
+    """(H, W, C+1) float32 logits of one image [C+1, h, w] bilinearly resized to the image (the network input is the
+    image stretched to a square, so a plain resize maps it back). OpenCV's resize (half-pixel centres, as torch's
+    align_corners=False) on channels-last logits: 848x480 in a few ms, where torch's takes ~75 ms."""
+    channels_last = np.ascontiguousarray(logits.float().permute(1, 2, 0).cpu().numpy())
+    up = cv2.resize(channels_last, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
+    return up.reshape(shape[0], shape[1], -1)
+
+
 def dense_class_image(
     logits: Tensor, shape: tuple[int, int], depth: np.ndarray | None = None, depth_guide: float = 0.0
 ) -> np.ndarray:
-    """(H, W) uint8 argmax of one image's logits [C+1, h, w] resized to the image (the network input is the image
-    stretched to a square, so a plain resize maps it back): bilinearly, or with ``depth`` ((H, W) metres, aligned
-    to the image) and ``depth_guide`` > 0 guided by it (depth_guided.py). OpenCV's resize (half-pixel centres, as
-    torch's align_corners=False) on channels-last logits: 848x480 in a few ms, where torch's takes ~75 ms."""
-    channels_last = np.ascontiguousarray(logits.float().permute(1, 2, 0).cpu().numpy())
+    """(H, W) uint8 argmax of one image's logits [C+1, h, w] resized to the image: bilinearly, or with ``depth``
+    ((H, W) metres, aligned to the image) and ``depth_guide`` > 0 guided by it (depth_guided.py)."""
     if depth is not None and depth_guide > 0 and depth.shape == tuple(shape):
+        channels_last = np.ascontiguousarray(logits.float().permute(1, 2, 0).cpu().numpy())
         return depth_guided_class_image(channels_last, depth, depth_guide)
-    up = cv2.resize(channels_last, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
-    return up.reshape(shape[0], shape[1], -1).argmax(axis=2).astype(np.uint8)
+    return _upsampled_logits(logits, shape).argmax(axis=2).astype(np.uint8)
+
+
+def label_probability(logits: Tensor, class_image: np.ndarray) -> np.ndarray:
+    """(H, W) float32 softmax probability the head gives each pixel's label in ``class_image`` (ids as its
+    channels), from one image's logits [C+1, h, w] bilinearly resized to the image."""
+    up = _upsampled_logits(logits, class_image.shape)
+    up -= up.max(axis=2, keepdims=True)
+    np.exp(up, out=up)
+    mine = np.take_along_axis(up, class_image[..., None].astype(np.int64), axis=2)[..., 0]
+    return mine / up.sum(axis=2)

@@ -231,6 +231,7 @@ def plot_curves(history: list[dict[str, Any]], iter_losses: list[float], out: Pa
         ("box_map", "box mAP"),
         ("pixel_accuracy", "class-image pixel accuracy"),
         ("mean_iou", "class-image mean IoU"),
+        ("region_map", "class-region mask mAP"),
     ):
         points = [(h["epoch"], h["val"][key]) for h in history if key in h.get("val", {})]
         if points:
@@ -687,8 +688,8 @@ class Trainer:
         return {k: float(v.detach()) for k, v in losses.items()}
 
     def validate(self) -> dict[str, float]:
-        """Mask and box AP and the class image's pixel accuracy and mean IoU (background and classes) on the validation
-        split (empty without one)."""
+        """Mask and box AP, the class image's pixel accuracy and mean IoU (background and classes) and, with a dense
+        head, its regions' mask mAP on the validation split (empty without one)."""
         if self.val_set is None:
             return {}
         metrics, inference = evaluate(self.model, self.val_set, device=str(self.device))
@@ -703,14 +704,14 @@ class Trainer:
             "box_ap50": b.ap50,
             "pixel_accuracy": semantic["pixel_accuracy"],
             "mean_iou": float(np.mean(ious)) if ious else 0.0,
-        }
+        } | ({"region_map": metrics["regions"].map} if "regions" in metrics else {})
 
     def epoch_table(self, last: int = 10) -> Table:
         """The per-epoch table of the last epochs: mean losses, validation AP in % (mask, box) and seconds."""
         table = Table(title="epochs (loss: training means; AP: validation, %)", padding=(0, 1))
         loss_keys = list(self.history[0]["losses"]) if self.history else []
         val_cols = {"mask_map": "mask mAP", "mask_ap50": "AP50", "mask_ap75": "AP75", "box_map": "box mAP"}
-        val_cols.update(box_ap50="AP50", pixel_accuracy="pixel", mean_iou="mIoU")
+        val_cols.update(box_ap50="AP50", pixel_accuracy="pixel", mean_iou="mIoU", region_map="region")
         for col in ["ep", "lr", *(LOSS_ABBREV.get(k, k) for k in loss_keys), *val_cols.values(), "s"]:
             table.add_column(col, justify="right")
         for h in self.history[-last:]:

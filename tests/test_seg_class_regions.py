@@ -1,0 +1,168 @@
+"""class_regions.py: the class image's regions as instances, against analytic geometry: a camera over a floor and
+a landing 30 cm above it that meet in the image, rendered by ray-plane intersection; the head's label probability
+against torch's own upsampling and softmax; `semcli eval`'s region AP of a head that outputs the truth."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+from torch.nn import functional
+
+from semcli.geometry import CameraIntrinsics
+from semcli.segmentation import evaluation
+from semcli.segmentation.class_regions import class_regions, pixel_heights
+from semcli.segmentation.config import load_model_config
+from semcli.segmentation.data import CocoSegmentation
+from semcli.segmentation.postprocess import Detections
+from semcli.segmentation.semantic_head import label_probability
+
+CLASSES = ["ground", "stairs", "person", "door"]
+H, W = 40, 50
+CAMERA = CameraIntrinsics(W, H, 50.0, 50.0, (W - 1) / 2, -20.0)  # every row looks down, 22-50 degrees
+UP = np.array([0.0, -1.0, 0.0])  # level camera: up is -y in the optical frame
+LANDING_ROWS = slice(10, 22)
+FLOOR_ROWS = slice(22, 40)
+
+
+def plane_depth(rows: slice, height: float) -> np.ndarray:
+    """Depth of the given rows' rays meeting the level plane ``height`` metres above the camera (z = h / (ray . up)
+    for a ray (x/z, y/z, 1)), 0 elsewhere."""
+    depth = np.zeros((H, W))
+    rays = CAMERA.pixel_rays()
+    depth[rows] = height / (rays[rows] @ UP)
+    return depth
+
+
+def landing_scene() -> tuple[np.ndarray, np.ndarray]:
+    """Class image (ground everywhere below row 10, a person and a door above) and depth: a landing 0.7 m below
+    the camera on rows 10-21 and the floor 1.0 m below on rows 22-39; the wall behind person and door at 3 m."""
+    labels = np.zeros((H, W), np.uint8)
+    labels[10:] = 1
+    labels[0:10, 10:20] = 3
+    labels[0:10, 30:40] = 4
+    depth = plane_depth(LANDING_ROWS, -0.7) + plane_depth(FLOOR_ROWS, -1.0)
+    depth[:10] = 3.0
+    return labels, depth
+
+
+def test_pixel_heights_are_the_planes_heights_and_nan_without_depth() -> None:
+    _, depth = landing_scene()
+    depth[0, 0] = 0.0
+    heights = pixel_heights(depth, UP, CAMERA)
+    np.testing.assert_allclose(heights[LANDING_ROWS], -0.7, atol=1e-9)
+    np.testing.assert_allclose(heights[FLOOR_ROWS], -1.0, atol=1e-9)
+    assert np.isnan(heights[0, 0]) and not np.isnan(heights[0, 1])
+
+
+def test_a_landing_above_the_floor_is_its_own_ground_instance() -> None:
+    labels, depth = landing_scene()
+    probability = np.full((H, W), 0.5)
+    probability[FLOOR_ROWS] = 0.9
+    regions = class_regions(labels, probability, CLASSES, pixel_heights(depth, UP, CAMERA))
+    found = {
+        (CLASSES[c], tuple(b.tolist())): (s, m)
+        for c, s, b, m in zip(regions.labels, regions.scores, regions.boxes, regions.masks, strict=True)
+    }
+    expected = {  # class, box x1 y1 x2 y2 -> rows, cols
+        ("ground", (0, 10, W, 22)): (LANDING_ROWS, slice(0, W)),
+        ("ground", (0, 22, W, 40)): (FLOOR_ROWS, slice(0, W)),
+        ("person", (10, 0, 20, 10)): (slice(0, 10), slice(10, 20)),
+        ("door", (30, 0, 40, 10)): (slice(0, 10), slice(30, 40)),
+    }
+    assert set(found) == set(expected)
+    for key, (rows, cols) in expected.items():
+        truth = np.zeros((H, W), bool)
+        truth[rows, cols] = True
+        np.testing.assert_array_equal(found[key][1], truth, err_msg=str(key))
+    assert found[("ground", (0, 22, W, 40))][0] == pytest.approx(0.9)
+    assert found[("ground", (0, 10, W, 22))][0] == pytest.approx(0.5)
+
+
+def test_without_heights_or_for_stairs_the_touching_surfaces_stay_one_region() -> None:
+    """Stairs are not level (their risers jump), so the same geometry labelled stairs is one staircase."""
+    labels, depth = landing_scene()
+    heights = pixel_heights(depth, UP, CAMERA)
+    merged = class_regions(labels, np.ones((H, W)), CLASSES)
+    assert sorted(CLASSES[c] for c in merged.labels) == ["door", "ground", "person"]
+    stairs = np.where(labels == 1, 2, labels).astype(np.uint8)
+    staircase = class_regions(stairs, np.ones((H, W)), CLASSES, heights)
+    assert sorted(CLASSES[c] for c in staircase.labels) == ["door", "person", "stairs"]
+    assert staircase.masks[list(staircase.labels).index(1)].sum() == 30 * W
+
+
+def test_depth_noise_does_not_split_a_level_floor_and_specks_are_left_out() -> None:
+    labels, depth = landing_scene()
+    depth = plane_depth(slice(10, 40), -1.0)
+    depth *= 1 + 0.01 * np.random.default_rng(0).standard_normal(depth.shape)  # 1% depth noise: ~1-2 cm
+    depth[:10] = 3.0
+    labels[5:12, 45:48] = 2  # a 21-pixel speck of stairs
+    regions = class_regions(labels, np.ones((H, W)), CLASSES, pixel_heights(depth, UP, CAMERA))
+    assert sorted(CLASSES[c] for c in regions.labels) == ["door", "ground", "person"]
+
+
+def test_label_probability_is_the_softmax_of_the_bilinearly_upsampled_logits() -> None:
+    logits = torch.randn(5, 8, 10, generator=torch.Generator().manual_seed(0)) * 3
+    labels = np.random.default_rng(1).integers(0, 5, (H, W)).astype(np.uint8)
+    up = functional.interpolate(logits[None], size=(H, W), mode="bilinear", align_corners=False)[0]
+    reference = up.softmax(dim=0).gather(0, torch.from_numpy(labels).long()[None])[0].numpy()
+    np.testing.assert_allclose(label_probability(logits, labels), reference, atol=1e-5)
+
+
+class _HeadOfTruth(torch.nn.Module):
+    """A network whose dense head outputs the landing scene's true labels (logit 10 on the true class) at the image's
+    resolution, and no instance candidates (post-processing is replaced)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        cfg = load_model_config("yolact_res2net_lite")
+        self.cfg = cfg.model_copy(update={"semantic_head": cfg.semantic_head.model_copy(update={"convs": 1})})
+        labels, _ = landing_scene()
+        self.logits = 10 * functional.one_hot(torch.from_numpy(labels).long(), 5).permute(2, 0, 1)[None].float()
+
+    def forward(self, images: torch.Tensor, depth: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        return {"segm": self.logits}
+
+
+def _landing_set(root: Path, with_depth: bool) -> CocoSegmentation:
+    """The landing scene as a one-image COCO set: landing, floor, person and door annotated as rectangles, the
+    record with the camera's up vector and pinhole, and (``with_depth``) its depth PNG."""
+    _, depth = landing_scene()
+    (root / "test").mkdir(parents=True)
+    (root / "annotations").mkdir()
+    Image.fromarray(np.full((H, W, 3), 120, np.uint8)).save(root / "test" / "a.png")
+    if with_depth:
+        (root / "depth" / "test").mkdir(parents=True)
+        Image.fromarray(np.round(depth * 1000).astype(np.uint16)).save(root / "depth" / "test" / "a.png")
+    boxes = [(1, 0, 10, W, 22), (1, 0, 22, W, 40), (3, 10, 0, 20, 10), (4, 30, 0, 40, 10)]
+    anns = [
+        {"id": i + 1, "image_id": 1, "category_id": c, "bbox": [x0, y0, x1 - x0, y1 - y0], "area": 1.0,
+         "segmentation": [[x0, y0, x1, y0, x1, y1, x0, y1]]}
+        for i, (c, x0, y0, x1, y1) in enumerate(boxes)
+    ]  # fmt: skip
+    record = {"id": 1, "file_name": "a.png", "height": H, "width": W, "up": UP.tolist()}
+    record["pinhole"] = [CAMERA.fx, CAMERA.fy, CAMERA.cx, CAMERA.cy]
+    coco = {"images": [record], "annotations": anns, "categories": [{"id": i + 1, "name": n} for i, n in
+                                                                     enumerate(CLASSES)]}  # fmt: skip
+    (root / "annotations" / "instances_test.json").write_text(json.dumps(coco))
+    return CocoSegmentation(root, "test", CLASSES, 96)
+
+
+def test_eval_scores_the_regions_of_a_true_class_image_perfectly_where_it_has_depth(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With depth and the camera's pose the regions are the four annotated instances (mask AP 1 for every class);
+    without depth the landing and the floor are one ground region, which matches only the floor (IoU 0.6)."""
+    none = Detections(np.zeros(0, np.int64), np.zeros(0, np.float32), np.zeros((0, 4), np.float32),
+                      np.zeros((0, H, W), bool))  # fmt: skip
+    monkeypatch.setattr(evaluation, "postprocess", lambda preds, sizes, *args, **kwargs: [none])
+    metrics, _ = evaluation.evaluate(_HeadOfTruth(), _landing_set(tmp_path / "depth", True), depth_guide=0.0)
+    assert metrics["regions"].map == pytest.approx(1.0)
+    assert metrics["segm"].map == 0.0
+    metrics, _ = evaluation.evaluate(_HeadOfTruth(), _landing_set(tmp_path / "flat", False), depth_guide=0.0)
+    ground = metrics["regions"].per_class["ground"]
+    assert 0.0 < ground["AP"] < 0.5 and metrics["regions"].per_class["person"]["AP"] == pytest.approx(1.0)
