@@ -95,6 +95,38 @@ def test_without_heights_or_for_stairs_the_touching_surfaces_stay_one_region() -
     assert staircase.masks[list(staircase.labels).index(1)].sum() == 30 * W
 
 
+def test_the_floor_on_both_sides_of_a_staircase_is_one_instance_and_the_landing_another() -> None:
+    labels, depth = landing_scene()
+    labels[FLOOR_ROWS, 20:30] = 2  # a flight in front, cutting the floor in two
+    regions = class_regions(labels, np.ones((H, W)), CLASSES, pixel_heights(depth, UP, CAMERA))
+    ground = sorted((m for c, m in zip(regions.labels, regions.masks, strict=True) if c == 0), key=np.sum)
+    assert len(ground) == 2
+    floor = np.zeros((H, W), bool)
+    floor[FLOOR_ROWS] = True
+    floor[FLOOR_ROWS, 20:30] = False
+    np.testing.assert_array_equal(ground[1], floor)
+    assert ground[0][LANDING_ROWS].all() and ground[0].sum() == 12 * W
+
+
+def test_a_piece_without_depth_stays_its_own_region() -> None:
+    """A ground patch apart from the floor whose pixels are all cut (no depth) is neither lost nor given to the floor
+    nearest to it."""
+    labels, depth = landing_scene()
+    labels[LANDING_ROWS] = 0
+    labels[10:18, 5:45] = 1
+    depth[10:18] = 0.0
+    regions = class_regions(labels, np.ones((H, W)), CLASSES, pixel_heights(depth, UP, CAMERA))
+    sizes = sorted(int(m.sum()) for c, m in zip(regions.labels, regions.masks, strict=True) if c == 0)
+    assert sizes == [8 * 40, 18 * W]
+
+
+def test_heights_follow_the_direction_of_up_not_its_length() -> None:
+    _, depth = landing_scene()
+    np.testing.assert_allclose(pixel_heights(depth, 3 * UP, CAMERA), pixel_heights(depth, UP, CAMERA))
+    assert pixel_heights(depth, np.zeros(3), CAMERA) is None
+    assert pixel_heights(depth, np.array([np.nan, 1.0, 0.0]), CAMERA) is None
+
+
 def test_depth_noise_does_not_split_a_level_floor_and_specks_are_left_out() -> None:
     labels, depth = landing_scene()
     depth = plane_depth(slice(10, 40), -1.0)

@@ -115,3 +115,4 @@ def test_shipped_checkpoint_semantic_metrics_in_metrics_json(
     assert "pixel IoU" in printed and "region AP" in printed
     assert report["region_mask"]["per_class"].keys() == set(SEGMENTATION_CLASSES)  # the shipped head's regions
     assert (out / "results_regions.json").is_file()
+    assert report["depth_guide"] == 0.05  # build-map's default: the sample set has depth

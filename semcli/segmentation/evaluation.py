@@ -181,7 +181,7 @@ def run_inference(
         depth_image = dataset.load_depth(index, size)
         predicted = class_image(preds, kept, size, model.cfg, dataset.classes, depth_image, depth_guide)
         out.confusion += confusion(truth, predicted, num_ids)
-        if model.cfg.semantic_head.convs and "segm" in preds:
+        if model.cfg.semantic_head.convs:
             regions = _regions(dataset, index, preds["segm"][0], predicted, depth_image)
             out.region_results += detection_results(
                 meta["image_id"], regions.labels, regions.scores, regions.boxes, regions.masks, category_ids
