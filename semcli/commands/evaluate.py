@@ -112,8 +112,8 @@ def command(
     )
     if "regions" in metrics:
         console.print(
-            "region AP: the class image's connected regions as instances (ground split where its height jumps), "
-            "scored by the head's mean probability"
+            "region AP: the class image's regions as instances (class_regions.py; ground split at height jumps, "
+            "joined at one height)"
         )
     regions = ", results_regions.json" if "regions" in metrics else ""
     console.print(f"wrote {out / 'metrics.json'}, results_segm.json, results_bbox.json{regions}, pr_curve.png")
