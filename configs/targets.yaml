@@ -47,7 +47,7 @@ noisy_session:                    # mapped with --set fusion.registration=true (
 # `make demo` semantic cell accuracy >= 90% (95.2%), ground IoU >= 90% (94.8%) and stairs IoU >= 85% (96.1%; the
 # RGB head before it 94.4 / 93.9 / 90.8%, and a
 # replay of that one's training on another machine 74.8% stairs IoU: sample_data/README.md), the seed-11 session
-# >= 85% (94.7%), the test split's mask mAP >= 35% by the class image's regions as instances (41.9%, since the
+# >= 85% (94.7%), the test split's mask mAP >= 35% by the class image's regions as instances (42.0%, since the
 # nineteenth session; the prototype masks 8.5%). Not met: person/door >= 50% (20.6 / 0%; with the recorded labels
 # the map's person IoU is 40.9%: the bar is beyond the fusion, not only the segmenter); the test split's mask AP50
 # >= 65% (regions 55.6%, prototype masks 17.1%), per-pixel semantic accuracy >= 92% (91.6% upsampled guided by depth

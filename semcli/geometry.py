@@ -1,4 +1,5 @@
-"""Geometry on the ground floor: the pinhole camera, rigid transforms and rotations, the optical-frame axes.
+"""Geometry on the ground floor: the pinhole camera, rigid transforms and rotations, the optical-frame axes, height
+steps on a grid.
 
 Conventions: camera frames are optical (x right, y down, z forward); body/link frames are ROS's (x forward,
 y left, z up); the map frame is gravity-aligned with z up. A :class:`RigidTransform` ``T_a_b`` maps points
@@ -140,3 +141,20 @@ def rotation_zyx(yaw: float, pitch: float, roll: float) -> np.ndarray:
 def rotation_vector(r: np.ndarray) -> np.ndarray:
     """Axis·angle (rad) of a rotation matrix: the SO(3) logarithm."""
     return Rotation.from_matrix(np.asarray(r, float)).as_rotvec()
+
+
+def discontinuities(height: np.ndarray, jump: float, where: np.ndarray | None = None) -> np.ndarray:
+    """Cells (of a map, or pixels) with a 4-neighbour whose height differs by more than ``jump`` (both cells in
+    ``where`` if given); NaN heights never differ."""
+    out = np.zeros(height.shape, bool)
+    ok = np.ones(height.shape, bool) if where is None else where
+    for axis in (0, 1):
+        a = [slice(None), slice(None)]
+        b = [slice(None), slice(None)]
+        a[axis], b[axis] = slice(None, -1), slice(1, None)
+        ta, tb = tuple(a), tuple(b)
+        with np.errstate(invalid="ignore"):
+            step = (np.abs(height[ta] - height[tb]) > jump) & ok[ta] & ok[tb]
+        out[ta] |= step
+        out[tb] |= step
+    return out

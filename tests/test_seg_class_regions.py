@@ -120,6 +120,51 @@ def test_a_piece_without_depth_stays_its_own_region() -> None:
     assert sizes == [8 * 40, 18 * W]
 
 
+def test_a_floor_between_two_objects_is_not_cut_by_their_heights() -> None:
+    """Only jumps between two ground pixels split the ground: a door on either side of a two-row neck of a ramp
+    (1 cm a column, so its two sides' medians differ by 30 cm) leaves it one instance."""
+    labels = np.zeros((H, W), np.uint8)
+    labels[FLOOR_ROWS] = 1
+    labels[22:30, 20:30] = 4
+    labels[32:40, 20:30] = 4
+    heights = np.broadcast_to(-1.0 + 0.01 * np.arange(W), (H, W)).copy()
+    heights[labels == 4] = 0.5
+    regions = class_regions(labels, np.ones((H, W)), CLASSES, heights)
+    assert [int(m.sum()) for c, m in zip(regions.labels, regions.masks, strict=True) if c == 0] == [18 * W - 160]
+
+
+def test_a_cut_band_is_given_to_the_pieces_it_touches_not_across_a_gap() -> None:
+    """A C-shaped ground region: its lower arm 0.5 m above the upper one (they meet through the left column) and
+    without depth on its right part. The lower arm's depthless pixels go to the lower arm, which they touch, not to
+    the upper arm straight above them across the background between the arms."""
+    labels = np.zeros((H, W), np.uint8)
+    labels[10:13, :] = 1
+    labels[16:19, :] = 1
+    labels[10:19, :3] = 1
+    depth = plane_depth(slice(10, 16), -1.0) + plane_depth(slice(16, 19), -0.5)
+    depth[10:19, :3] = plane_depth(slice(10, 19), -1.0)[10:19, :3]
+    depth[16:19, 10:] = 0.0
+    regions = class_regions(labels, np.ones((H, W)), CLASSES, pixel_heights(depth, UP, CAMERA), min_pixels=1)
+    lower = [m for c, m in zip(regions.labels, regions.masks, strict=True) if c == 0 and m[17, 20]]
+    assert len(lower) == 1 and lower[0][16:19, 3:].all() and not lower[0][10:13].any()
+
+
+def test_at_most_100_regions_are_kept_the_best_scored_and_specks_below_64_pixels_dropped() -> None:
+    """120 squares of 64 pixels scored 1/121 .. 120/121, the best one cut to 56 pixels: the next 100 are kept."""
+    labels = np.zeros((100, 120), np.uint8)
+    probability = np.zeros((100, 120))
+    for i in range(120):
+        rows, cols = slice(10 * (i // 12), 10 * (i // 12) + 8), slice(10 * (i % 12), 10 * (i % 12) + 8)
+        labels[rows, cols] = 3
+        probability[rows, cols] = (i + 1) / 121
+    labels[90, 110:118] = 0
+    regions = class_regions(labels, probability, CLASSES)
+    assert len(regions) == 100 and (regions.masks.sum(axis=(1, 2)) == 64).all()
+    np.testing.assert_allclose(regions.scores, np.arange(119, 19, -1) / 121, rtol=1e-6)
+    for box, mask in zip(regions.boxes.astype(int), regions.masks, strict=True):
+        assert mask[box[1] : box[3], box[0] : box[2]].all() and mask.sum() == (box[2] - box[0]) * (box[3] - box[1])
+
+
 def test_heights_follow_the_direction_of_up_not_its_length() -> None:
     _, depth = landing_scene()
     np.testing.assert_allclose(pixel_heights(depth, 3 * UP, CAMERA), pixel_heights(depth, UP, CAMERA))

@@ -27,6 +27,7 @@ from scipy import ndimage
 
 from semcli.classes import MAP_CLASSES, UNOBSERVED, SemanticClass
 from semcli.frame import GridGroundTruth
+from semcli.geometry import discontinuities
 from semcli.pipeline.grid import ElevationMap, GridGeometry
 
 DEFAULT_RISER_HEIGHT = 0.15
@@ -139,22 +140,6 @@ def ground_truth_box(gt: GridGroundTruth, geometry: GridGeometry) -> GridGeometr
     hi = np.ceil((top - geometry.origin_xy) / res).astype(int)
     origin = (geometry.origin_xy[0] + lo[0] * res, geometry.origin_xy[1] + lo[1] * res)
     return GridGeometry(int(hi[1] - lo[1]), int(hi[0] - lo[0]), res, origin)
-
-
-def discontinuities(height: np.ndarray, jump: float, where: np.ndarray | None = None) -> np.ndarray:
-    """Cells with a 4-neighbour whose height differs by more than ``jump`` (both cells in ``where`` if given)."""
-    out = np.zeros(height.shape, bool)
-    ok = np.ones(height.shape, bool) if where is None else where
-    for axis in (0, 1):
-        a = [slice(None), slice(None)]
-        b = [slice(None), slice(None)]
-        a[axis], b[axis] = slice(None, -1), slice(1, None)
-        ta, tb = tuple(a), tuple(b)
-        with np.errstate(invalid="ignore"):
-            step = (np.abs(height[ta] - height[tb]) > jump) & ok[ta] & ok[tb]
-        out[ta] |= step
-        out[tb] |= step
-    return out
 
 
 def height_error(errors: np.ndarray, riser: float, variance: np.ndarray) -> HeightError:

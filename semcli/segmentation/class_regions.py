@@ -19,8 +19,7 @@ from collections.abc import Collection
 import numpy as np
 from scipy import ndimage
 
-from semcli.geometry import CameraIntrinsics
-from semcli.pipeline.accuracy import discontinuities
+from semcli.geometry import CameraIntrinsics, discontinuities
 from semcli.segmentation.postprocess import Detections
 
 LEVEL_CLASSES = ("ground",)
@@ -50,8 +49,9 @@ def pixel_heights(depth: np.ndarray, up: np.ndarray, camera: CameraIntrinsics) -
 
 def split_at(region: np.ndarray, cut: np.ndarray) -> tuple[np.ndarray, int]:
     """Labels 1..n of ``region``'s pieces: each connected component split into the components it has without the
-    ``cut`` pixels, its cut pixels given to the nearest of those (Euclidean); a component with nothing left after
-    the cut stays whole."""
+    ``cut`` pixels, its cut pixels then grown into from their neighbours within the component (a 4-connected
+    dilation a pixel a step, so a label never crosses a gap outside it); a component with nothing left after the
+    cut stays whole."""
     pieces, _ = ndimage.label(region)
     out = np.zeros(region.shape, np.int64)
     total = 0
@@ -62,8 +62,13 @@ def split_at(region: np.ndarray, cut: np.ndarray) -> tuple[np.ndarray, int]:
             out[box][piece] = total + 1
             total += 1
             continue
-        _, (rows, cols) = ndimage.distance_transform_edt(cores == 0, return_indices=True)
-        out[box][piece] = cores[rows, cols][piece] + total
+        todo = piece & (cores == 0)
+        while todo.any():
+            grown = ndimage.grey_dilation(cores, footprint=ndimage.generate_binary_structure(2, 1))
+            take = todo & (grown > 0)
+            cores[take] = grown[take]
+            todo &= ~take
+        out[box][piece] = cores[piece] + total
         total += n
     return out, total
 
@@ -99,16 +104,17 @@ def class_regions(
     """Instances of a class image ((H, W) uint8, class index + 1, 0 background; predictor.class_image, so with a
     checkpoint that paints instance masks over the head's labels, partly those masks): the connected regions
     (4-connected) of each class with at least ``min_pixels`` pixels, those of ``level_classes`` split at height
-    jumps and joined at one height (join_levels) when ``heights`` ((H, W) metres, NaN unknown; pixel_heights) are
-    given; at most MAX_REGIONS, the best scored. Scores: the mean of ``probability`` ((H, W), the head's
-    probability of each pixel's label) over the region; boxes enclose the region's pixels (x2, y2 exclusive)."""
+    jumps between two of their pixels and joined at one height (join_levels) when ``heights`` ((H, W) metres, NaN
+    unknown; pixel_heights) are given; at most MAX_REGIONS, the best scored. Scores: the mean of ``probability``
+    ((H, W), the head's probability of each pixel's label) over the region; boxes enclose the region's pixels (x2,
+    y2 exclusive)."""
     found: list[tuple[float, int, tuple[slice, ...], np.ndarray]] = []
     for index, name in enumerate(classes):
         region = class_image == index + 1
         if not region.any():
             continue
         if heights is not None and name in level_classes:
-            cut = discontinuities(heights, jump) | np.isnan(heights)
+            cut = discontinuities(heights, jump, region) | np.isnan(heights)
             components, count = join_levels(*split_at(region, cut), heights, jump)
         else:
             components, count = ndimage.label(region)
