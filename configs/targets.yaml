@@ -62,7 +62,8 @@ noisy_session:                    # mapped with --set fusion.registration=true (
 #   "labels a good part of the stairs" (a floor finder, as every model before the fifth session's, scores 0).
 #   Region AP50 (the class image's regions as instances, class_regions.py) >= 0.5 for ground and stairs: COCO's
 #   match criterion, so the floor and the staircase are found as instances more often than not at good precision
-#   (measured 88.8 / 75.9%; the prototype masks' AP50 61.0 / 14.5%).
+#   (measured 88.8 / 75.9%; the prototype masks' AP50 61.0 / 14.5%); their mask mAP >= 0.35, issue 8's mask mAP
+#   target, held on this set (measured 44.3%; the wide test split 42.0%).
 # - demo_map: `semcli build-map` on the sample session (make demo), scored against its ground-truth class grid.
 #   Cell accuracy >= 0.855 is what labelling every cell ground scores (command in README: the floor dominates the
 #   scene), so below it the class layer tells a robot less than "everything is floor"; stairs IoU >= 0.5 is COCO's
@@ -95,6 +96,7 @@ segmenter:
     mask_map: 0.01
     box_map: 0.02
     region_ap50: {ground: 0.5, stairs: 0.5}
+    region_map: 0.35
   real_bag:  # the README's bag command; a wall corner, every cell should be obstacle: a wall mapped as stairs would
     # send a robot up it. Measured 8.8% stairs, 78.0% obstacle; the heads without gravity 17-19% / 68-73%.
     stairs_share_max: 0.15

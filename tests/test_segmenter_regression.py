@@ -43,6 +43,7 @@ def test_the_shipped_segmenter_keeps_its_quality_on_unseen_scenes(unseen_scenes:
     assert semantic["iou"]["stairs"] >= bars["stairs_iou"]
     assert unseen_scenes["mask"]["map"] >= bars["mask_map"]
     assert unseen_scenes["box"]["map"] >= bars["box_map"]
+    assert unseen_scenes["region_mask"]["map"] >= bars["region_map"]
     for name, bar in bars["region_ap50"].items():
         assert unseen_scenes["region_mask"]["per_class"][name]["AP50"] >= bar, name
 
