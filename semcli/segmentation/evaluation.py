@@ -178,7 +178,7 @@ def run_inference(
         size = (meta["height"], meta["width"])
         kept = postprocess(preds, [size], class_threshold, top_k, nms_iou, labels=painted)[0]
         truth = ground_truth_class_image(dataset.coco, meta["image_id"], dataset.labels)
-        depth_image = dataset.load_depth(index, size)
+        depth_image = dataset.load_depth(index, size) if model.cfg.semantic_head.convs else None  # masks: unused
         predicted = class_image(preds, kept, size, model.cfg, dataset.classes, depth_image, depth_guide)
         out.confusion += confusion(truth, predicted, num_ids)
         if model.cfg.semantic_head.convs:
