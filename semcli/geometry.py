@@ -143,6 +143,15 @@ def rotation_vector(r: np.ndarray) -> np.ndarray:
     return Rotation.from_matrix(np.asarray(r, float)).as_rotvec()
 
 
+def unit_vector(v: np.ndarray | None) -> np.ndarray | None:
+    """``v`` scaled to length 1 (float64); None for None or a zero or non-finite vector (no direction)."""
+    if v is None:
+        return None
+    v = np.asarray(v, np.float64)
+    norm = np.linalg.norm(v)
+    return v / norm if np.isfinite(v).all() and norm > 0 else None
+
+
 def discontinuities(height: np.ndarray, jump: float, where: np.ndarray | None = None) -> np.ndarray:
     """Cells (of a map, or pixels) with a 4-neighbour whose height differs by more than ``jump`` (both cells in
     ``where`` if given); NaN heights never differ."""

@@ -19,7 +19,7 @@ from collections.abc import Collection
 import numpy as np
 from scipy import ndimage
 
-from semcli.geometry import CameraIntrinsics, discontinuities
+from semcli.geometry import CameraIntrinsics, discontinuities, unit_vector
 from semcli.segmentation.postprocess import Detections
 
 LEVEL_CLASSES = ("ground",)
@@ -31,6 +31,8 @@ noise a centimetre)."""
 MIN_PIXELS = 64
 """Regions smaller than this are left out: specks of a class along another's edge, not objects (a person 10 m away
 is ~400 pixels at 848x480)."""
+FOUR_NEIGHBOURS = ndimage.generate_binary_structure(2, 1)
+"""The 4-connected footprint (a cross) that labels and grows regions."""
 MAX_REGIONS = 100
 """Regions kept per image, the best scored: COCO's evaluation scores at most 100 detections an image."""
 
@@ -39,11 +41,10 @@ def pixel_heights(depth: np.ndarray, up: np.ndarray, camera: CameraIntrinsics) -
     """(H, W) height of each pixel's point along ``up`` (against gravity, in the camera's optical frame; normalised
     here), relative to the camera; NaN where the depth is unknown (0). None where ``up`` is not a finite non-zero
     vector: no heights to split by."""
-    up = np.asarray(up, np.float64)
-    norm = np.linalg.norm(up)
-    if not (np.isfinite(up).all() and norm > 0):
+    up = unit_vector(up)
+    if up is None:
         return None
-    heights = camera.back_project(depth) @ (up / norm)
+    heights = camera.back_project(depth) @ up
     return np.where(depth > 0, heights, np.nan)
 
 
@@ -52,19 +53,19 @@ def split_at(region: np.ndarray, cut: np.ndarray) -> tuple[np.ndarray, int]:
     ``cut`` pixels, its cut pixels then grown into from their neighbours within the component (a 4-connected
     dilation a pixel a step, so a label never crosses a gap outside it); a component with nothing left after the
     cut stays whole."""
-    pieces, _ = ndimage.label(region)
+    pieces, _ = ndimage.label(region, FOUR_NEIGHBOURS)
     out = np.zeros(region.shape, np.int64)
     total = 0
     for k, box in enumerate(ndimage.find_objects(pieces), start=1):
         piece = pieces[box] == k
-        cores, n = ndimage.label(piece & ~cut[box])
+        cores, n = ndimage.label(piece & ~cut[box], FOUR_NEIGHBOURS)
         if n == 0:
             out[box][piece] = total + 1
             total += 1
             continue
         todo = piece & (cores == 0)
         while todo.any():
-            grown = ndimage.grey_dilation(cores, footprint=ndimage.generate_binary_structure(2, 1))
+            grown = ndimage.grey_dilation(cores, footprint=FOUR_NEIGHBOURS)
             take = todo & (grown > 0)
             cores[take] = grown[take]
             todo &= ~take
@@ -85,10 +86,11 @@ def join_levels(pieces: np.ndarray, count: int, heights: np.ndarray, jump: float
         box = boxes[k - 1]
         found = heights[box][pieces[box] == k]
         median = float(np.nanmedian(found)) if np.isfinite(found).any() else np.nan
-        match = [i for i, h in enumerate(levels) if abs(h - median) <= jump]  # never for NaN
-        if not match:
+        level = next((i for i, h in enumerate(levels) if abs(h - median) <= jump), None)  # never for NaN
+        if level is None:
+            level = len(levels)
             levels.append(median)
-        new[k] = (match[0] if match else len(levels) - 1) + 1
+        new[k] = level + 1
     return new[pieces], len(levels)
 
 
@@ -117,7 +119,7 @@ def class_regions(
             cut = discontinuities(heights, jump, region) | np.isnan(heights)
             components, count = join_levels(*split_at(region, cut), heights, jump)
         else:
-            components, count = ndimage.label(region)
+            components, count = ndimage.label(region, FOUR_NEIGHBOURS)
         sizes = np.bincount(components.ravel(), minlength=count + 1)
         sums = np.bincount(components.ravel(), weights=probability.ravel(), minlength=count + 1)
         for k, box in enumerate(ndimage.find_objects(components), start=1):

@@ -10,7 +10,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from semcli.geometry import CameraIntrinsics
+from semcli.geometry import CameraIntrinsics, unit_vector
 
 MEAN = (123.675, 116.28, 103.53)
 """ImageNet per-channel mean, RGB order, on the 0..255 scale."""
@@ -112,14 +112,14 @@ def gravity_grid(grid: np.ndarray, up: np.ndarray | None, camera: CameraIntrinsi
     occlusion edge mixes two surfaces (known, its value arbitrary), in training as at inference."""
     g = grid.shape[0]
     out = np.zeros((GRAVITY_FEATURES, g, g), np.float32)
-    if up is None or camera is None or not (np.isfinite(up).all() and np.linalg.norm(up) > 0):
+    up = unit_vector(up)
+    if up is None or camera is None:
         return out
     centres = np.arange(g, dtype=np.float64) + 0.5  # cell centres in image pixels (the grid stretches the image)
     rx, ry = camera.ray_x(centres * camera.width / g - 0.5), camera.ray_y(centres * camera.height / g - 0.5)
     z = grid.astype(np.float64)
     points = np.stack([rx[None, :] * z, ry[:, None] * z, z], axis=-1)
     known = z > 0
-    up = np.asarray(up, np.float64) / np.linalg.norm(up)
     out[0] = known
     out[1] = np.where(known, np.clip(points @ up, -HEIGHT_LIMIT, HEIGHT_LIMIT), 0.0)
     s = NORMAL_SPAN

@@ -137,12 +137,16 @@ def class_targets(masks: Tensor, labels: Tensor, size: tuple[int, int]) -> Tenso
     return functional.interpolate(ids[None, None].float(), size=size, mode="nearest-exact")[0, 0].long()
 
 
+def _channels_last(logits: Tensor) -> np.ndarray:
+    """(h, w, C+1) contiguous float32 numpy copy of one image's logits [C+1, h, w]."""
+    return np.ascontiguousarray(logits.float().permute(1, 2, 0).cpu().numpy())
+
+
 def _upsampled_logits(logits: Tensor, shape: tuple[int, int]) -> np.ndarray:
     """(H, W, C+1) float32 logits of one image [C+1, h, w] bilinearly resized to the image (the network input is the
     image stretched to a square, so a plain resize maps it back). OpenCV's resize (half-pixel centres, as torch's
     align_corners=False) on channels-last logits: 848x480 in a few ms, where torch's takes ~75 ms."""
-    channels_last = np.ascontiguousarray(logits.float().permute(1, 2, 0).cpu().numpy())
-    up = cv2.resize(channels_last, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
+    up = cv2.resize(_channels_last(logits), (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
     return up.reshape(shape[0], shape[1], -1)
 
 
@@ -152,8 +156,7 @@ def dense_class_image(
     """(H, W) uint8 argmax of one image's logits [C+1, h, w] resized to the image: bilinearly, or with ``depth``
     ((H, W) metres, aligned to the image) and ``depth_guide`` > 0 guided by it (depth_guided.py)."""
     if depth is not None and depth_guide > 0 and depth.shape == tuple(shape):
-        channels_last = np.ascontiguousarray(logits.float().permute(1, 2, 0).cpu().numpy())
-        return depth_guided_class_image(channels_last, depth, depth_guide)
+        return depth_guided_class_image(_channels_last(logits), depth, depth_guide)
     return _upsampled_logits(logits, shape).argmax(axis=2).astype(np.uint8)
 
 
