@@ -11,6 +11,12 @@ python sample_data/segmenter_errors.py surfaces [--model M] [--data runs/wide350
 python sample_data/segmenter_errors.py offsets [--model M] [--data runs/wide3500]
     per-class offsets added to the head's logits, fitted on the val split (coordinate search on every 2nd pixel's
     row and column, for pixel accuracy and for mean IoU), and what they do to the test split
+python sample_data/segmenter_errors.py regions [--model M] [--data runs/wide3500] [--split S]
+    mask AP of the class image's regions as instances (class_regions.py) under each rule: plain connected regions,
+    the ground split at height jumps and joined at one height (the rules `semcli eval` uses), the stairs split and
+    joined too; each from the head's bilinear and its depth-guided labels (build-map's default guide); and, for the
+    rules with guided labels, per class the true instances no region matches (IoU < 0.5), how many of them the
+    head labels under half of, and those ones' median size
 python sample_data/segmenter_errors.py sample-people [--model M] [--map X]
     the sample session's floor cells labelled person (X: `semcli build-map --model M --out X`), how many lie in
     the walking person's footprint, how far the false person pixels lie behind the nearest person pixel, and
@@ -29,17 +35,19 @@ from scipy import ndimage
 from torch.nn import functional
 
 from semcli.classes import SEGMENTATION_CLASSES, SemanticClass
-from semcli.config import REPO_ROOT
+from semcli.config import REPO_ROOT, SegmenterConfig
 from semcli.errors import InputError
 from semcli.geometry import CameraIntrinsics
 from semcli.pipeline.register import color_depth
 from semcli.segmentation import depth_guided
+from semcli.segmentation.class_regions import LEVEL_CLASSES, class_regions, pixel_heights
 from semcli.segmentation.data import CocoSegmentation
+from semcli.segmentation.evaluation import coco_ap, detection_results
 from semcli.segmentation.layout import PINHOLE_FIELD, UP_FIELD
 from semcli.segmentation.predictor import Predictor
 from semcli.segmentation.preprocess import depth_tensor, to_tensor
 from semcli.segmentation.semantic import ground_truth_class_image
-from semcli.segmentation.semantic_head import dense_class_image
+from semcli.segmentation.semantic_head import dense_class_image, label_probability
 from semcli.session.frames import Source
 from semcli.synth.scene import body_mesh, make_scene
 from semcli.synth.session import session_rngs
@@ -155,6 +163,59 @@ def surfaces(model: Path, data: Path, split: str) -> None:
 
 
 @torch.no_grad()
+@torch.no_grad()
+def regions(model: Path, data: Path, split: str) -> None:
+    predictor, ds = _model_and_split(model, data, split)
+    rules = {"connected regions": None, "ground split and joined": LEVEL_CLASSES, "stairs too": ("ground", "stairs")}
+    guides = {"bilinear": 0.0, "guided": SegmenterConfig().depth_guide}
+    results: dict[tuple[str, str], list[dict]] = {(r, g): [] for r in rules for g in guides}
+    category_ids = ds.category_ids()
+    missed: dict[str, list[tuple[bool, int]]] = {c: [] for c in ds.classes}  # (under half labelled, pixels)
+    matched = dict.fromkeys(ds.classes, 0)
+    for i in range(len(ds)):
+        image, target, meta = ds[i]
+        logits = predictor.model(image[None], target["depth"][None])["segm"][0]
+        size = (meta["height"], meta["width"])
+        depth, pose = ds.load_depth(i, size), ds.camera_pose(i, size)
+        heights = None if depth is None or pose is None else pixel_heights(depth, *pose)
+        for guide, sigma in guides.items():
+            labels = dense_class_image(logits, size, depth, sigma)
+            probability = label_probability(logits, labels)
+            for rule, level in rules.items():
+                found = class_regions(labels, probability, ds.classes, heights if level else None, level or ())
+                results[rule, guide] += detection_results(
+                    meta["image_id"], found.labels, found.scores, found.boxes, found.masks, category_ids
+                )[1]
+                if (rule, guide) == ("ground split and joined", "guided"):  # what `semcli eval` scores
+                    chosen, chosen_labels = found, labels
+        for ann in ds.coco.imgToAnns.get(meta["image_id"], []):
+            label = ds.labels.get(ann["category_id"])
+            if label is None:
+                continue
+            truth = ds.coco.annToMask(ann).astype(bool)
+            ious = [
+                (truth & m).sum() / (truth | m).sum()
+                for c, m in zip(chosen.labels, chosen.masks, strict=True)
+                if c == label
+            ]
+            if max(ious, default=0.0) >= 0.5:
+                matched[ds.classes[label]] += 1
+            else:
+                missed[ds.classes[label]].append(((chosen_labels[truth] == label + 1).mean() < 0.5, int(truth.sum())))
+    gt = ds.ground_truth()
+    print(f"{split} split, {len(ds)} images: region mask mAP / AP50, AP per class ({', '.join(ds.classes)}), %")
+    for (rule, guide), found in results.items():
+        m = coco_ap(gt, found, "segm")
+        per_class = " / ".join(
+            f"{100 * m.per_class[c]['AP']:.1f}" for c in ds.classes if m.per_class[c]["AP"] is not None
+        )
+        print(f"{rule}, {guide} labels: {100 * m.map:.1f} / {100 * m.ap50:.1f}; {per_class}")
+    for c in ds.classes:
+        small = [n for under, n in missed[c] if under]
+        print(f"{c}: {matched[c]} true instances matched, {len(missed[c])} not; {len(small)} of those labelled "
+              f"{c} under half, median {np.median(small) if small else 0:.0f} pixels")  # fmt: skip
+
+
 def _half_size_logits(model: Path, data: Path, split: str) -> tuple[np.ndarray, np.ndarray]:
     """(N, H/2, W/2, C) float32 logits resized to the image and (N, H/2, W/2) true class ids of a split."""
     predictor, ds = _model_and_split(model, data, split)
@@ -283,6 +344,7 @@ def main() -> None:
     split.add_argument("--every", type=int, default=1, help="score every Nth image of the split")
     sub.add_parser("surfaces", parents=[with_split])
     sub.add_parser("offsets", parents=[with_data])
+    sub.add_parser("regions", parents=[with_split])
     people = sub.add_parser("sample-people", parents=[with_model])
     people.add_argument("--map", type=Path, default=None)
     args = parser.parse_args()
@@ -300,6 +362,8 @@ def _run(args: argparse.Namespace) -> None:
         surfaces(args.model, args.data, args.split)
     elif args.analysis == "offsets":
         offsets(args.model, args.data)
+    elif args.analysis == "regions":
+        regions(args.model, args.data, args.split)
     else:
         sample_people(args.model, args.map)
 
