@@ -47,10 +47,10 @@ noisy_session:                    # mapped with --set fusion.registration=true (
 # `make demo` semantic cell accuracy >= 90% (95.2%), ground IoU >= 90% (94.8%) and stairs IoU >= 85% (96.1%; the
 # RGB head before it 94.4 / 93.9 / 90.8%, and a
 # replay of that one's training on another machine 74.8% stairs IoU: sample_data/README.md), the seed-11 session
-# >= 85% (94.7%), the test split's mask mAP >= 35% by the class image's regions as instances (42.0%, since the
+# >= 85% (94.7%), the test split's mask mAP >= 35% by the class image's regions as instances (43.4%, since the
 # nineteenth session; the prototype masks 8.5%). Not met: person/door >= 50% (20.6 / 0%; with the recorded labels
 # the map's person IoU is 40.9%: the bar is beyond the fusion, not only the segmenter); the test split's mask AP50
-# >= 65% (regions 55.6%, prototype masks 17.1%), per-pixel semantic accuracy >= 92% (91.6% upsampled guided by depth
+# >= 65% (regions 58.4%, prototype masks 17.1%), per-pixel semantic accuracy >= 92% (91.6% upsampled guided by depth
 # as build-map does, 91.3% bilinear; sample_data/README.md records where the training runs stand). The
 # bars below are not the measured figures minus a margin: each says what a map user relies on, against references
 # that do not come from the model:
@@ -62,8 +62,8 @@ noisy_session:                    # mapped with --set fusion.registration=true (
 #   "labels a good part of the stairs" (a floor finder, as every model before the fifth session's, scores 0).
 #   Region AP50 (the class image's regions as instances, class_regions.py) >= 0.5 for ground and stairs: COCO's
 #   match criterion, so the floor and the staircase are found as instances more often than not at good precision
-#   (measured 88.8 / 75.9%; the prototype masks' AP50 61.0 / 14.5%); their mask mAP >= 0.35, issue 8's mask mAP
-#   target, held on this set (measured 44.3%; the wide test split 42.0%).
+#   (measured 88.8 / 77.3%; the prototype masks' AP50 61.0 / 14.5%); their mask mAP >= 0.35, issue 8's mask mAP
+#   target, held on this set (measured 45.2%; the wide test split 43.4%).
 # - demo_map: `semcli build-map` on the sample session (make demo), scored against its ground-truth class grid.
 #   Cell accuracy >= 0.855 is what labelling every cell ground scores (command in README: the floor dominates the
 #   scene), so below it the class layer tells a robot less than "everything is floor"; stairs IoU >= 0.5 is COCO's

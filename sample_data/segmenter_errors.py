@@ -13,10 +13,10 @@ python sample_data/segmenter_errors.py offsets [--model M] [--data runs/wide3500
     row and column, for pixel accuracy and for mean IoU), and what they do to the test split
 python sample_data/segmenter_errors.py regions [--model M] [--data runs/wide3500] [--split S]
     mask AP of the class image's regions as instances (class_regions.py) under each rule: plain connected regions,
-    the ground split at height jumps and joined at one height (the rules `semcli eval` uses), the stairs split and
-    joined too; each from the head's bilinear and its depth-guided labels (build-map's default guide); and, for the
-    rules with guided labels, per class the true instances no region matches (IoU < 0.5), how many of them the
-    head labels under half of, and those ones' median size
+    the ground split at height jumps and joined at one height, that with the other classes' candidates (the rules
+    `semcli eval` uses), the stairs split and joined too; each from the head's bilinear and its depth-guided labels
+    (build-map's default guide); and, for the rules `semcli eval` uses, per class the true instances no instance
+    matches (IoU < 0.5), how many of them the head labels under half of, and those ones' median size
 python sample_data/segmenter_errors.py sample-people [--model M] [--map X]
     the sample session's floor cells labelled person (X: `semcli build-map --model M --out X`), how many lie in
     the walking person's footprint, how far the false person pixels lie behind the nearest person pixel, and
@@ -40,14 +40,14 @@ from semcli.errors import InputError
 from semcli.geometry import CameraIntrinsics
 from semcli.pipeline.register import color_depth
 from semcli.segmentation import depth_guided
-from semcli.segmentation.class_regions import LEVEL_CLASSES, class_regions, pixel_heights
+from semcli.segmentation.class_regions import CANDIDATE_PROBABILITY, LEVEL_CLASSES, class_regions, pixel_heights
 from semcli.segmentation.data import CocoSegmentation
 from semcli.segmentation.evaluation import coco_ap, detection_results
 from semcli.segmentation.layout import PINHOLE_FIELD, UP_FIELD
 from semcli.segmentation.predictor import Predictor
 from semcli.segmentation.preprocess import depth_tensor, to_tensor
 from semcli.segmentation.semantic import ground_truth_class_image
-from semcli.segmentation.semantic_head import dense_class_image, label_probability
+from semcli.segmentation.semantic_head import class_probabilities, dense_class_image
 from semcli.session.frames import Source
 from semcli.synth.scene import body_mesh, make_scene
 from semcli.synth.session import session_rngs
@@ -163,10 +163,14 @@ def surfaces(model: Path, data: Path, split: str) -> None:
 
 
 @torch.no_grad()
-@torch.no_grad()
 def regions(model: Path, data: Path, split: str) -> None:
     predictor, ds = _model_and_split(model, data, split)
-    rules = {"connected regions": None, "ground split and joined": LEVEL_CLASSES, "stairs too": ("ground", "stairs")}
+    rules = {  # level classes, candidates' probability
+        "connected regions": ((), None),
+        "ground split and joined": (LEVEL_CLASSES, None),
+        "ground split and joined, candidates": (LEVEL_CLASSES, CANDIDATE_PROBABILITY),
+        "stairs split and joined too, candidates": (("ground", "stairs"), CANDIDATE_PROBABILITY),
+    }
     guides = {"bilinear": 0.0, "guided": SegmenterConfig().depth_guide}
     results: dict[tuple[str, str], list[dict]] = {(r, g): [] for r in rules for g in guides}
     category_ids = ds.category_ids()
@@ -180,13 +184,16 @@ def regions(model: Path, data: Path, split: str) -> None:
         heights = None if depth is None or pose is None else pixel_heights(depth, *pose)
         for guide, sigma in guides.items():
             labels = dense_class_image(logits, size, depth, sigma)
-            probability = label_probability(logits, labels)
-            for rule, level in rules.items():
-                found = class_regions(labels, probability, ds.classes, heights if level else None, level or ())
+            probabilities = class_probabilities(logits, size)
+            for rule, (level, candidates) in rules.items():
+                split_heights = heights if level else None
+                found = class_regions(
+                    labels, probabilities, ds.classes, split_heights, level, candidate_probability=candidates
+                )
                 results[rule, guide] += detection_results(
                     meta["image_id"], found.labels, found.scores, found.boxes, found.masks, category_ids
                 )[1]
-                if (rule, guide) == ("ground split and joined", "guided"):  # what `semcli eval` scores
+                if (rule, guide) == ("ground split and joined, candidates", "guided"):  # what `semcli eval` scores
                     chosen, chosen_labels = found, labels
         for ann in ds.coco.imgToAnns.get(meta["image_id"], []):
             label = ds.labels.get(ann["category_id"])

@@ -1,6 +1,7 @@
 """class_regions.py: the class image's regions as instances, against analytic geometry: a camera over a floor and
-a landing 30 cm above it that meet in the image, rendered by ray-plane intersection; the head's label probability
-against torch's own upsampling and softmax; `semcli eval`'s region AP of a head that outputs the truth."""
+a landing 30 cm above it that meet in the image, rendered by ray-plane intersection; candidates where the head gives
+a class a low probability; the head's probabilities against torch's own upsampling and softmax; `semcli eval`'s
+region AP of a head that outputs the truth."""
 
 from __future__ import annotations
 
@@ -15,11 +16,11 @@ from torch.nn import functional
 
 from semcli.geometry import CameraIntrinsics
 from semcli.segmentation import evaluation
-from semcli.segmentation.class_regions import class_regions, pixel_heights
+from semcli.segmentation.class_regions import CANDIDATE_PROBABILITY, class_regions, pixel_heights
 from semcli.segmentation.config import load_model_config
 from semcli.segmentation.data import CocoSegmentation
 from semcli.segmentation.postprocess import Detections
-from semcli.segmentation.semantic_head import label_probability
+from semcli.segmentation.semantic_head import class_probabilities
 
 CLASSES = ["ground", "stairs", "person", "door"]
 H, W = 40, 50
@@ -27,6 +28,16 @@ CAMERA = CameraIntrinsics(W, H, 50.0, 50.0, (W - 1) / 2, -20.0)  # every row loo
 UP = np.array([0.0, -1.0, 0.0])  # level camera: up is -y in the optical frame
 LANDING_ROWS = slice(10, 22)
 FLOOR_ROWS = slice(22, 40)
+
+
+def probabilities(labels: np.ndarray, probability: np.ndarray | float = 1.0) -> np.ndarray:
+    """(H, W, 5) class probabilities in which each pixel's label (its channel) has ``probability`` and the
+    background the rest: no other class has any, so no candidate but the labelled regions themselves."""
+    out = np.zeros((*labels.shape, 5))
+    p = np.broadcast_to(probability, labels.shape)
+    np.put_along_axis(out, labels[..., None].astype(np.int64), p[..., None], axis=2)
+    out[..., 0] += np.where(labels > 0, 1 - p, 0.0)
+    return out
 
 
 def plane_depth(rows: slice, height: float) -> np.ndarray:
@@ -63,7 +74,7 @@ def test_a_landing_above_the_floor_is_its_own_ground_instance() -> None:
     labels, depth = landing_scene()
     probability = np.full((H, W), 0.5)
     probability[FLOOR_ROWS] = 0.9
-    regions = class_regions(labels, probability, CLASSES, pixel_heights(depth, UP, CAMERA))
+    regions = class_regions(labels, probabilities(labels, probability), CLASSES, pixel_heights(depth, UP, CAMERA))
     found = {
         (CLASSES[c], tuple(b.tolist())): (s, m)
         for c, s, b, m in zip(regions.labels, regions.scores, regions.boxes, regions.masks, strict=True)
@@ -87,10 +98,10 @@ def test_without_heights_or_for_stairs_the_touching_surfaces_stay_one_region() -
     """Stairs are not level (their risers jump), so the same geometry labelled stairs is one staircase."""
     labels, depth = landing_scene()
     heights = pixel_heights(depth, UP, CAMERA)
-    merged = class_regions(labels, np.ones((H, W)), CLASSES)
+    merged = class_regions(labels, probabilities(labels), CLASSES)
     assert sorted(CLASSES[c] for c in merged.labels) == ["door", "ground", "person"]
     stairs = np.where(labels == 1, 2, labels).astype(np.uint8)
-    staircase = class_regions(stairs, np.ones((H, W)), CLASSES, heights)
+    staircase = class_regions(stairs, probabilities(stairs), CLASSES, heights)
     assert sorted(CLASSES[c] for c in staircase.labels) == ["door", "person", "stairs"]
     assert staircase.masks[list(staircase.labels).index(1)].sum() == 30 * W
 
@@ -98,7 +109,7 @@ def test_without_heights_or_for_stairs_the_touching_surfaces_stay_one_region() -
 def test_the_floor_on_both_sides_of_a_staircase_is_one_instance_and_the_landing_another() -> None:
     labels, depth = landing_scene()
     labels[FLOOR_ROWS, 20:30] = 2  # a flight in front, cutting the floor in two
-    regions = class_regions(labels, np.ones((H, W)), CLASSES, pixel_heights(depth, UP, CAMERA))
+    regions = class_regions(labels, probabilities(labels), CLASSES, pixel_heights(depth, UP, CAMERA))
     ground = sorted((m for c, m in zip(regions.labels, regions.masks, strict=True) if c == 0), key=np.sum)
     assert len(ground) == 2
     floor = np.zeros((H, W), bool)
@@ -115,7 +126,7 @@ def test_a_piece_without_depth_stays_its_own_region() -> None:
     labels[LANDING_ROWS] = 0
     labels[10:18, 5:45] = 1
     depth[10:18] = 0.0
-    regions = class_regions(labels, np.ones((H, W)), CLASSES, pixel_heights(depth, UP, CAMERA))
+    regions = class_regions(labels, probabilities(labels), CLASSES, pixel_heights(depth, UP, CAMERA))
     sizes = sorted(int(m.sum()) for c, m in zip(regions.labels, regions.masks, strict=True) if c == 0)
     assert sizes == [8 * 40, 18 * W]
 
@@ -129,7 +140,7 @@ def test_a_floor_between_two_objects_is_not_cut_by_their_heights() -> None:
     labels[32:40, 20:30] = 4
     heights = np.broadcast_to(-1.0 + 0.01 * np.arange(W), (H, W)).copy()
     heights[labels == 4] = 0.5
-    regions = class_regions(labels, np.ones((H, W)), CLASSES, heights)
+    regions = class_regions(labels, probabilities(labels), CLASSES, heights)
     assert [int(m.sum()) for c, m in zip(regions.labels, regions.masks, strict=True) if c == 0] == [18 * W - 160]
 
 
@@ -144,7 +155,7 @@ def test_a_cut_band_is_given_to_the_pieces_it_touches_not_across_a_gap() -> None
     depth = plane_depth(slice(10, 16), -1.0) + plane_depth(slice(16, 19), -0.5)
     depth[10:19, :3] = plane_depth(slice(10, 19), -1.0)[10:19, :3]
     depth[16:19, 10:] = 0.0
-    regions = class_regions(labels, np.ones((H, W)), CLASSES, pixel_heights(depth, UP, CAMERA), min_pixels=1)
+    regions = class_regions(labels, probabilities(labels), CLASSES, pixel_heights(depth, UP, CAMERA), min_pixels=1)
     lower = [m for c, m in zip(regions.labels, regions.masks, strict=True) if c == 0 and m[17, 20]]
     assert len(lower) == 1 and lower[0][16:19, 3:].all() and not lower[0][10:13].any()
 
@@ -158,7 +169,7 @@ def test_at_most_100_regions_are_kept_the_best_scored_and_specks_below_64_pixels
         labels[rows, cols] = 3
         probability[rows, cols] = (i + 1) / 121
     labels[90, 110:118] = 0
-    regions = class_regions(labels, probability, CLASSES)
+    regions = class_regions(labels, probabilities(labels, probability), CLASSES)
     assert len(regions) == 100 and (regions.masks.sum(axis=(1, 2)) == 64).all()
     np.testing.assert_allclose(regions.scores, np.arange(119, 19, -1) / 121, rtol=1e-6)
     for box, mask in zip(regions.boxes.astype(int), regions.masks, strict=True):
@@ -178,16 +189,54 @@ def test_depth_noise_does_not_split_a_level_floor_and_specks_are_left_out() -> N
     depth *= 1 + 0.01 * np.random.default_rng(0).standard_normal(depth.shape)  # 1% depth noise: ~1-2 cm
     depth[:10] = 3.0
     labels[5:12, 45:48] = 2  # a 21-pixel speck of stairs
-    regions = class_regions(labels, np.ones((H, W)), CLASSES, pixel_heights(depth, UP, CAMERA))
+    regions = class_regions(labels, probabilities(labels), CLASSES, pixel_heights(depth, UP, CAMERA))
     assert sorted(CLASSES[c] for c in regions.labels) == ["door", "ground", "person"]
 
 
-def test_label_probability_is_the_softmax_of_the_bilinearly_upsampled_logits() -> None:
+def test_class_probabilities_are_the_softmax_of_the_bilinearly_upsampled_logits() -> None:
     logits = torch.randn(5, 8, 10, generator=torch.Generator().manual_seed(0)) * 3
-    labels = np.random.default_rng(1).integers(0, 5, (H, W)).astype(np.uint8)
     up = functional.interpolate(logits[None], size=(H, W), mode="bilinear", align_corners=False)[0]
-    reference = up.softmax(dim=0).gather(0, torch.from_numpy(labels).long()[None])[0].numpy()
-    np.testing.assert_allclose(label_probability(logits, labels), reference, atol=1e-5)
+    reference = up.softmax(dim=0).permute(1, 2, 0).numpy()
+    np.testing.assert_allclose(class_probabilities(logits, (H, W)), reference, atol=1e-5)
+
+
+def test_a_person_the_head_is_unsure_of_is_a_candidate_scored_by_its_probability() -> None:
+    """A person the head gives 0.3 (background 0.7, so the class image has no person) is one person instance, its
+    exact mask, scored 0.3; the same for the ground is no instance (level classes offer no candidates), and none
+    without candidates."""
+    labels = np.zeros((H, W), np.uint8)
+    p = probabilities(labels)
+    p[5:25, 10:20, 0], p[5:25, 10:20, 3] = 0.7, 0.3
+    regions = class_regions(labels, p, CLASSES)
+    assert [CLASSES[c] for c in regions.labels] == ["person"] and regions.scores[0] == pytest.approx(0.3)
+    truth = np.zeros((H, W), bool)
+    truth[5:25, 10:20] = True
+    np.testing.assert_array_equal(regions.masks[0], truth)
+    np.testing.assert_array_equal(regions.boxes[0], [10, 5, 20, 25])
+    assert len(class_regions(labels, p, CLASSES, candidate_probability=None)) == 0
+    p[..., 1], p[..., 3] = p[..., 3], 0.0
+    assert len(class_regions(labels, p, CLASSES)) == 0
+    p[..., 1], p[..., 0] = 0.0, 1.0 - CANDIDATE_PROBABILITY / 2
+    p[5:25, 10:20, 4] = CANDIDATE_PROBABILITY / 2
+    assert len(class_regions(labels, p, CLASSES)) == 0  # under the candidates' probability: nothing
+
+
+def test_a_candidate_that_repeats_a_region_is_left_out_one_that_extends_it_is_kept() -> None:
+    """A labelled door (10x10, probability 0.9) in a halo where the head gives the door 0.2 (background 0.8): a
+    halo one pixel wide above and left of it makes the candidate the door again (IoU 100/121 > 0.7), one five pixels
+    wide all round (IoU 100/400) a second door instance, scored below the first by its mean probability."""
+    labels = np.zeros((H, W), np.uint8)
+    labels[10:20, 10:20] = 4
+    p = probabilities(labels, 0.9)
+    p[9:20, 9:20, 4] = np.where(labels[9:20, 9:20] == 4, 0.9, 0.2)  # one pixel above and left
+    p[9:20, 9:20, 0] = 1 - p[9:20, 9:20, 4]
+    regions = class_regions(labels, p, CLASSES)
+    assert len(regions) == 1 and regions.masks[0].sum() == 100
+    p[5:25, 5:25, 4] = np.where(labels[5:25, 5:25] == 4, 0.9, 0.2)
+    p[5:25, 5:25, 0] = 1 - p[5:25, 5:25, 4]
+    regions = class_regions(labels, p, CLASSES)
+    assert [int(m.sum()) for m in regions.masks] == [100, 400]
+    np.testing.assert_allclose(regions.scores, [0.9, (100 * 0.9 + 300 * 0.2) / 400], rtol=1e-6)
 
 
 class _HeadOfTruth(torch.nn.Module):

@@ -46,6 +46,7 @@ def command(
     metrics.json, COCO results, PR curves."""
     import torch  # loaded here, not at import, so the CLI starts fast
 
+    from semcli.segmentation.class_regions import CANDIDATE_PROBABILITY
     from semcli.segmentation.data import CocoSegmentation, default_eval_split
     from semcli.segmentation.evaluation import (
         evaluate,
@@ -113,7 +114,7 @@ def command(
     if "regions" in metrics:
         console.print(
             "region AP: the class image's regions as instances (class_regions.py; ground split at height jumps, "
-            "joined at one height)"
+            f"joined at one height; the other classes' too where their probability is >= {CANDIDATE_PROBABILITY})"
         )
     regions = ", results_regions.json" if "regions" in metrics else ""
     console.print(f"wrote {out / 'metrics.json'}, results_segm.json, results_bbox.json{regions}, pr_curve.png")

@@ -9,7 +9,9 @@ image at the landing's edge, where the heights on either side differ by the stai
 jumps by LEVEL_JUMP_M between neighbouring pixels, a riser (stairs) or a person's limbs do, so only level classes are
 split. And the floor seen on both sides of a staircase or a person is one floor: pieces of a level class whose
 median heights agree within LEVEL_JUMP_M are one instance. Touching instances of one class that do not jump (two
-people side by side) stay one region.
+people side by side) stay one region. Where the head is unsure (a far person, a door it half calls wall) the argmax
+misses or cuts short what its probabilities still show, so each other class also offers the regions where its
+probability reaches CANDIDATE_PROBABILITY, as a detector keeps its low-scored detections.
 """
 
 from __future__ import annotations
@@ -33,6 +35,15 @@ MIN_PIXELS = 64
 is ~400 pixels at 848x480)."""
 FOUR_NEIGHBOURS = ndimage.generate_binary_structure(2, 1)
 """The 4-connected footprint (a cross) that labels and grows regions."""
+CANDIDATE_PROBABILITY = 0.1
+"""Each class but the level ones also has the connected regions where the head gives it at least this probability
+as instances (candidates), scored by their mean probability of the class like the class image's regions; those
+hold only pixels the class wins, so a candidate around one scores lower. Chosen on the wide validation split (region
+AP50 54.1% without candidates; 54.8 / 56.0 / 56.7 / 56.6% at 0.3 / 0.2 / 0.1 / 0.05); the ground's candidates
+lose there (its AP50 92.1 -> 88.4%): its split pieces are the instances, a candidate spans them."""
+DUPLICATE_IOU = 0.7
+"""A candidate whose mask IoU with one of its class's regions exceeds this is that region again: left out (at 0.6 /
+0.8 validation's region AP50 is 55.9 / 55.6% with candidates at 0.2, 56.0% at 0.7)."""
 MAX_REGIONS = 100
 """Regions kept per image, the best scored: COCO's evaluation scores at most 100 detections an image."""
 
@@ -94,37 +105,71 @@ def join_levels(pieces: np.ndarray, count: int, heights: np.ndarray, jump: float
     return new[pieces], len(levels)
 
 
+def _components(
+    labels: np.ndarray, count: int, probability: np.ndarray, min_pixels: int
+) -> list[tuple[float, int, tuple[slice, ...]]]:
+    """(mean ``probability``, label, box) of each of the components 1..``count`` of ``labels`` with at least
+    ``min_pixels`` pixels."""
+    sizes = np.bincount(labels.ravel(), minlength=count + 1)
+    sums = np.bincount(labels.ravel(), weights=probability.ravel(), minlength=count + 1)
+    return [
+        (float(sums[k] / sizes[k]), k, box)
+        for k, box in enumerate(ndimage.find_objects(labels), start=1)
+        if box is not None and sizes[k] >= min_pixels
+    ]
+
+
+def _largest_iou(mask: np.ndarray, labels: np.ndarray, sizes: np.ndarray) -> float:
+    """The largest mask IoU between ``mask`` and a component of ``labels`` (``sizes``: their whole pixel counts, 0
+    for those that do not count), both cut to ``mask``'s box, which holds every pixel they share."""
+    inter = np.bincount(labels[mask], minlength=sizes.size)[1:]
+    union = mask.sum() + sizes[1:] - inter
+    return float(np.max(np.where(sizes[1:] > 0, inter / union, 0.0), initial=0.0))
+
+
 def class_regions(
     class_image: np.ndarray,
-    probability: np.ndarray,
+    probabilities: np.ndarray,
     classes: list[str],
     heights: np.ndarray | None = None,
     level_classes: Collection[str] = LEVEL_CLASSES,
     jump: float = LEVEL_JUMP_M,
     min_pixels: int = MIN_PIXELS,
+    candidate_probability: float | None = CANDIDATE_PROBABILITY,
 ) -> Detections:
     """Instances of a class image ((H, W) uint8, class index + 1, 0 background; predictor.class_image, so with a
     checkpoint that paints instance masks over the head's labels, partly those masks): the connected regions
     (4-connected) of each class with at least ``min_pixels`` pixels, those of ``level_classes`` split at height
     jumps between two of their pixels and joined at one height (join_levels) when ``heights`` ((H, W) metres, NaN
-    unknown; pixel_heights) are given; at most MAX_REGIONS, the best scored. Scores: the mean of ``probability``
-    ((H, W), the head's probability of each pixel's label) over the region; boxes enclose the region's pixels (x2,
-    y2 exclusive)."""
+    unknown; pixel_heights) are given; each other class's candidates too, the regions (as large) where its
+    probability is at least ``candidate_probability`` (None: no candidates) that are none of its regions again
+    (DUPLICATE_IOU); at most
+    MAX_REGIONS, the best scored. ``probabilities``: (H, W, C+1) the head's per-class probabilities, background
+    first (semantic_head.class_probabilities). Scores: the mean probability of the class over the instance; boxes
+    enclose its pixels (x2, y2 exclusive)."""
+    labelled = np.take_along_axis(probabilities, class_image[..., None].astype(np.int64), axis=2)[..., 0]
     found: list[tuple[float, int, tuple[slice, ...], np.ndarray]] = []
     for index, name in enumerate(classes):
         region = class_image == index + 1
         if not region.any():
-            continue
-        if heights is not None and name in level_classes:
+            components, count = np.zeros(region.shape, np.int32), 0
+        elif heights is not None and name in level_classes:
             cut = discontinuities(heights, jump, region) | np.isnan(heights)
             components, count = join_levels(*split_at(region, cut), heights, jump)
         else:
             components, count = ndimage.label(region, FOUR_NEIGHBOURS)
+        kept = _components(components, count, labelled, min_pixels)
+        found += [(score, index, box, components[box] == k) for score, k, box in kept]
+        if name in level_classes or candidate_probability is None:
+            continue
         sizes = np.bincount(components.ravel(), minlength=count + 1)
-        sums = np.bincount(components.ravel(), weights=probability.ravel(), minlength=count + 1)
-        for k, box in enumerate(ndimage.find_objects(components), start=1):
-            if box is not None and sizes[k] >= min_pixels:
-                found.append((float(sums[k] / sizes[k]), index, box, components[box] == k))
+        sizes[sizes < min_pixels] = 0  # a speck left out is no region a candidate could repeat
+        probability = probabilities[..., index + 1]
+        candidates, n = ndimage.label(probability >= candidate_probability, FOUR_NEIGHBOURS)
+        for score, k, box in _components(candidates, n, probability, min_pixels):
+            inside = candidates[box] == k
+            if _largest_iou(inside, components[box], sizes) <= DUPLICATE_IOU:
+                found.append((score, index, box, inside))
     found = sorted(found, key=lambda f: -f[0])[:MAX_REGIONS]
     masks = np.zeros((len(found), *class_image.shape), bool)
     boxes = np.zeros((len(found), 4), np.float32)

@@ -33,7 +33,7 @@ from semcli.segmentation.data import CocoSegmentation
 from semcli.segmentation.postprocess import Detections, postprocess
 from semcli.segmentation.predictor import class_image, painted_labels
 from semcli.segmentation.semantic import confusion, ground_truth_class_image, semantic_metrics
-from semcli.segmentation.semantic_head import label_probability
+from semcli.segmentation.semantic_head import class_probabilities
 from semcli.segmentation.yolact import Yolact
 
 
@@ -149,7 +149,7 @@ def run_inference(
     image is made as build-map's model segmenter makes it (predictor.class_image), from detections above
     class_threshold, upsampled guided by the set's depth (``depth_guide``, build-map's default); with a dense
     head its regions are instances too (class_regions, the ground's split at height jumps where the set has depth,
-    an up vector and a pinhole).
+    an up vector and a pinhole, and the other classes' candidates where the head's probability of them is low).
     """
     was_training = model.training
     model.eval()
@@ -197,7 +197,7 @@ def _regions(
     split at height jumps where the set has the image's depth and camera pose."""
     pose = dataset.camera_pose(index, predicted.shape)
     heights = None if depth is None or pose is None else pixel_heights(depth, *pose)
-    return class_regions(predicted, label_probability(logits, predicted), dataset.classes, heights)
+    return class_regions(predicted, class_probabilities(logits, predicted.shape), dataset.classes, heights)
 
 
 def speed_summary(inference: Inference) -> dict[str, float]:

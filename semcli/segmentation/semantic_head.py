@@ -160,11 +160,11 @@ def dense_class_image(
     return _upsampled_logits(logits, shape).argmax(axis=2).astype(np.uint8)
 
 
-def label_probability(logits: Tensor, class_image: np.ndarray) -> np.ndarray:
-    """(H, W) float32 softmax probability the head gives each pixel's label in ``class_image`` (ids as its
-    channels), from one image's logits [C+1, h, w] bilinearly resized to the image."""
-    up = _upsampled_logits(logits, class_image.shape)
+def class_probabilities(logits: Tensor, shape: tuple[int, int]) -> np.ndarray:
+    """(H, W, C+1) float32 softmax probabilities of each class (background first, as the logits' channels) at each
+    pixel, from one image's logits [C+1, h, w] bilinearly resized to the image."""
+    up = _upsampled_logits(logits, shape)
     up -= up.max(axis=2, keepdims=True)
     np.exp(up, out=up)
-    mine = np.take_along_axis(up, class_image[..., None].astype(np.int64), axis=2)[..., 0]
-    return mine / up.sum(axis=2)
+    up /= up.sum(axis=2, keepdims=True)
+    return up
