@@ -182,9 +182,9 @@ def regions(model: Path, data: Path, split: str) -> None:
         size = (meta["height"], meta["width"])
         depth, pose = ds.load_depth(i, size), ds.camera_pose(i, size)
         heights = None if depth is None or pose is None else pixel_heights(depth, *pose)
+        probabilities = class_probabilities(logits, size)
         for guide, sigma in guides.items():
             labels = dense_class_image(logits, size, depth, sigma)
-            probabilities = class_probabilities(logits, size)
             for rule, (level, candidates) in rules.items():
                 split_heights = heights if level else None
                 found = class_regions(

@@ -283,8 +283,7 @@ def test_eval_scores_the_regions_of_a_true_class_image_perfectly_where_it_has_de
 ) -> None:
     """With depth and the camera's pose the regions are the four annotated instances (mask AP 1 for every class);
     without depth the landing and the floor are one ground region, which matches only the floor (IoU 0.6)."""
-    none = Detections(np.zeros(0, np.int64), np.zeros(0, np.float32), np.zeros((0, 4), np.float32),
-                      np.zeros((0, H, W), bool))  # fmt: skip
+    none = Detections.none((H, W))
     monkeypatch.setattr(evaluation, "postprocess", lambda preds, sizes, *args, **kwargs: [none])
     metrics, _ = evaluation.evaluate(_HeadOfTruth(), _landing_set(tmp_path / "depth", True), depth_guide=0.0)
     assert metrics["regions"].map == pytest.approx(1.0)
@@ -292,3 +291,23 @@ def test_eval_scores_the_regions_of_a_true_class_image_perfectly_where_it_has_de
     metrics, _ = evaluation.evaluate(_HeadOfTruth(), _landing_set(tmp_path / "flat", False), depth_guide=0.0)
     ground = metrics["regions"].per_class["ground"]
     assert 0.0 < ground["AP"] < 0.5 and metrics["regions"].per_class["person"]["AP"] == pytest.approx(1.0)
+
+
+def test_a_candidate_is_compared_with_the_whole_region_and_not_with_a_speck() -> None:
+    """A door region 10 wide and 30 tall of which only the top 10x12 has a door probability over the candidates'
+    (the rest labelled door at 0.05: as guided labels or painted masks may be): the candidate, that part and a
+    one-pixel halo above it (130 pixels), shares 120 of the region's 300 (IoU 0.39), so it is a second instance;
+    and a 70-pixel candidate around a 50-pixel door speck (IoU 0.71 with it) is kept, the speck being no region."""
+    labels = np.zeros((H, W), np.uint8)
+    labels[5:35, 10:20] = 4
+    p = probabilities(labels, 0.05)
+    p[5:17, 10:20, 4], p[5:17, 10:20, 0] = 0.9, 0.1
+    p[4, 10:20, 4], p[4, 10:20, 0] = 0.2, 0.8
+    regions = class_regions(labels, p, CLASSES)
+    assert sorted(int(m.sum()) for m in regions.masks) == [130, 300]
+    labels[:] = 0
+    labels[5:10, 30:40] = 4
+    p = probabilities(labels, 0.9)
+    p[3:5, 30:40, 4], p[3:5, 30:40, 0] = 0.2, 0.8
+    regions = class_regions(labels, p, CLASSES)
+    assert [int(m.sum()) for m in regions.masks] == [70]

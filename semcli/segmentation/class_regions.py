@@ -107,16 +107,19 @@ def join_levels(pieces: np.ndarray, count: int, heights: np.ndarray, jump: float
 
 def _components(
     labels: np.ndarray, count: int, probability: np.ndarray, min_pixels: int
-) -> list[tuple[float, int, tuple[slice, ...]]]:
+) -> tuple[list[tuple[float, int, tuple[slice, ...]]], np.ndarray]:
     """(mean ``probability``, label, box) of each of the components 1..``count`` of ``labels`` with at least
-    ``min_pixels`` pixels."""
+    ``min_pixels`` pixels, and the pixel count of every component (0 for those left out and for label 0)."""
     sizes = np.bincount(labels.ravel(), minlength=count + 1)
     sums = np.bincount(labels.ravel(), weights=probability.ravel(), minlength=count + 1)
-    return [
+    sizes[0] = 0
+    sizes[sizes < min_pixels] = 0
+    kept = [
         (float(sums[k] / sizes[k]), k, box)
         for k, box in enumerate(ndimage.find_objects(labels), start=1)
-        if box is not None and sizes[k] >= min_pixels
+        if box is not None and sizes[k] > 0
     ]
+    return kept, sizes
 
 
 def _largest_iou(mask: np.ndarray, labels: np.ndarray, sizes: np.ndarray) -> float:
@@ -141,12 +144,11 @@ def class_regions(
     checkpoint that paints instance masks over the head's labels, partly those masks): the connected regions
     (4-connected) of each class with at least ``min_pixels`` pixels, those of ``level_classes`` split at height
     jumps between two of their pixels and joined at one height (join_levels) when ``heights`` ((H, W) metres, NaN
-    unknown; pixel_heights) are given; each other class's candidates too, the regions (as large) where its
-    probability is at least ``candidate_probability`` (None: no candidates) that are none of its regions again
-    (DUPLICATE_IOU); at most
-    MAX_REGIONS, the best scored. ``probabilities``: (H, W, C+1) the head's per-class probabilities, background
-    first (semantic_head.class_probabilities). Scores: the mean probability of the class over the instance; boxes
-    enclose its pixels (x2, y2 exclusive)."""
+    unknown; pixel_heights) are given; each other class's candidates too, the connected regions of at least
+    ``min_pixels`` pixels where its probability is at least ``candidate_probability`` (None: no candidates) that
+    are none of its regions again (DUPLICATE_IOU); at most MAX_REGIONS, the best scored. ``probabilities``: (H, W,
+    C+1) the head's per-class probabilities, background first (semantic_head.class_probabilities). Scores: the
+    mean probability of the class over the instance; boxes enclose its pixels (x2, y2 exclusive)."""
     labelled = np.take_along_axis(probabilities, class_image[..., None].astype(np.int64), axis=2)[..., 0]
     found: list[tuple[float, int, tuple[slice, ...], np.ndarray]] = []
     for index, name in enumerate(classes):
@@ -158,15 +160,13 @@ def class_regions(
             components, count = join_levels(*split_at(region, cut), heights, jump)
         else:
             components, count = ndimage.label(region, FOUR_NEIGHBOURS)
-        kept = _components(components, count, labelled, min_pixels)
+        kept, sizes = _components(components, count, labelled, min_pixels)  # a speck left out: size 0, no region
         found += [(score, index, box, components[box] == k) for score, k, box in kept]
         if name in level_classes or candidate_probability is None:
             continue
-        sizes = np.bincount(components.ravel(), minlength=count + 1)
-        sizes[sizes < min_pixels] = 0  # a speck left out is no region a candidate could repeat
         probability = probabilities[..., index + 1]
         candidates, n = ndimage.label(probability >= candidate_probability, FOUR_NEIGHBOURS)
-        for score, k, box in _components(candidates, n, probability, min_pixels):
+        for score, k, box in _components(candidates, n, probability, min_pixels)[0]:
             inside = candidates[box] == k
             if _largest_iou(inside, components[box], sizes) <= DUPLICATE_IOU:
                 found.append((score, index, box, inside))

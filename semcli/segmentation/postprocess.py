@@ -28,6 +28,12 @@ class Detections:
     def __len__(self) -> int:
         return int(self.labels.shape[0])
 
+    @classmethod
+    def none(cls, shape: tuple[int, int]) -> Detections:
+        """No instance, in an image of ``shape`` (H, W)."""
+        empty = np.zeros(0, np.float32)
+        return cls(np.zeros(0, np.int64), empty, np.zeros((0, 4), np.float32), np.zeros((0, *shape), bool))
+
 
 def _class_nms(
     boxes: Tensor, scores: Tensor, score_threshold: float, nms_iou: float, pre_nms_top_k: int
