@@ -87,8 +87,8 @@ def test_lite_frame(benchmark) -> None:
 
 @pytest.mark.parametrize("depth_guide", [0.0, 0.05])
 def test_shipped_class_image_848x480(benchmark, depth_guide: float) -> None:
-    """build-map's per-frame segmentation with the shipped checkpoint at the D455's 848x480: network, instance
-    post-processing and the class image (with the dense semantic head, its logits resized to the frame, plainly or
+    """build-map's per-frame segmentation with the shipped checkpoint at the D455's 848x480: network (the dense head
+    alone: the checkpoint paints no instance mask) and the class image (its logits resized to the frame, plainly or
     guided by depth: a floor receding from 1 to 4 m; a random image's labels have class edges everywhere, so the
     guided figure is an upper bound). The up vector of a camera pitched 20° down is passed as build-map passes the
     pose; a head without gravity inputs ignores it."""

@@ -341,3 +341,35 @@ def test_the_predictor_masks_only_the_painted_classes_and_makes_the_same_class_i
         np.testing.assert_array_equal(predictor.class_image(rgb), expected)
     assert kinds == {True, False}  # both kinds of detection were there to leave out or paint
     assert made and all(int(label) in painted for d in made for label in d.labels)
+
+
+def test_a_predictor_that_paints_no_mask_runs_no_instance_branch_and_makes_the_same_class_image(
+    joint: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With nothing painted (the shipped model's config) Predictor.class_image asks the network for its dense head
+    alone, whose logits are the full forward's, and makes no instance: its class image is the one the full forward
+    and every detection make."""
+    predictor = Predictor.from_checkpoint(joint / "run" / "best.pt", score_threshold=0.05)
+    predictor.cfg = with_painted_classes(predictor.cfg, [], CLASSES)
+    assert painted_labels(predictor.cfg, predictor.classes) == []
+    asked: list[bool] = []
+    forward = predictor.model.forward
+
+    def spy(images: torch.Tensor, depth: torch.Tensor | None = None, instances: bool = True) -> dict:
+        asked.append(instances)
+        return forward(images, depth, instances)
+
+    monkeypatch.setattr(predictor.model, "forward", spy)
+    monkeypatch.setattr(predictor_module, "postprocess", lambda *args, **kwargs: pytest.fail("postprocess ran"))
+    for path in sorted((joint / "data" / "train").glob("*.png")):
+        rgb = np.asarray(Image.open(path).convert("RGB"))
+        with torch.inference_mode():
+            full = forward(to_tensor(rgb, predictor.cfg.input_size))
+            alone = forward(to_tensor(rgb, predictor.cfg.input_size), instances=False)
+            every = postprocess(full, [rgb.shape[:2]], score_threshold=0.05)[0]
+            expected = class_image(full, every, rgb.shape[:2], predictor.cfg, predictor.classes)
+        assert alone.keys() == {"segm"}
+        torch.testing.assert_close(alone["segm"], full["segm"], rtol=0, atol=0)
+        asked.clear()
+        np.testing.assert_array_equal(predictor.class_image(rgb), expected)
+        assert asked == [False]

@@ -86,6 +86,24 @@ class Predictor:
             raise InputError(f"checkpoint {path}: weights do not match its model_config ({first_line(exc)})") from exc
         return cls(model, cfg, classes, device, score_threshold)
 
+    def _forward(
+        self,
+        rgb: np.ndarray,
+        depth: np.ndarray | None = None,
+        up: np.ndarray | None = None,
+        camera: CameraIntrinsics | None = None,
+        instances: bool = True,
+    ) -> dict[str, torch.Tensor]:
+        """The network's outputs for one image (Yolact.forward; ``instances`` False: the dense head's alone)."""
+        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+            raise InputError(f"predictor: expected an (H, W, 3) uint8 RGB image, got {rgb.shape} {rgb.dtype}")
+        grid = None
+        head = self.cfg.semantic_head
+        if head.depth_inputs and depth is not None and depth.shape == rgb.shape[:2]:
+            grid = depth_tensor(depth, self.cfg.input_size, head.gravity_inputs, up, camera).to(self.device)
+        with torch.inference_mode():
+            return self.model(to_tensor(rgb, self.cfg.input_size).to(self.device), grid, instances=instances)
+
     def _infer(
         self,
         rgb: np.ndarray,
@@ -94,16 +112,10 @@ class Predictor:
         up: np.ndarray | None = None,
         camera: CameraIntrinsics | None = None,
     ) -> tuple[dict[str, torch.Tensor], Detections]:
-        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
-            raise InputError(f"predictor: expected an (H, W, 3) uint8 RGB image, got {rgb.shape} {rgb.dtype}")
-        grid = None
-        head = self.cfg.semantic_head
-        if head.depth_inputs and depth is not None and depth.shape == rgb.shape[:2]:
-            grid = depth_tensor(depth, self.cfg.input_size, head.gravity_inputs, up, camera).to(self.device)
+        preds = self._forward(rgb, depth, up, camera)
         with torch.inference_mode():
-            preds = self.model(to_tensor(rgb, self.cfg.input_size).to(self.device), grid)
             dets = postprocess(preds, [rgb.shape[:2]], score_threshold=self.score_threshold, labels=labels)[0]
-            return preds, dets
+        return preds, dets
 
     def predict(self, rgb: np.ndarray) -> Detections:
         """Instances above the score threshold, boxes and masks at the image's size."""
@@ -119,7 +131,12 @@ class Predictor:
     ) -> np.ndarray:
         """(H, W) uint8 per-pixel class: index in ``classes`` + 1, 0 background (see ``class_image``; ``depth``: (H, W)
         metres aligned to ``rgb``, the guide and, for a depth-aware head, its input; ``up`` in the frame of ``rgb``'s
-        ``camera``, a gravity-aware head's other input); masks are made only for the classes it paints."""
-        preds, dets = self._infer(rgb, painted_labels(self.cfg, self.classes), depth, up, camera)
+        ``camera``, a gravity-aware head's other input); masks are made only for the classes it paints, and where it
+        paints none (a dense head's labels alone, the shipped model) the network's instance branch is not run."""
+        painted = painted_labels(self.cfg, self.classes)
+        if painted == [] and self.model.dense_semantic:
+            preds, dets = self._forward(rgb, depth, up, camera, instances=False), Detections.none(rgb.shape[:2])
+        else:
+            preds, dets = self._infer(rgb, painted, depth, up, camera)
         with torch.inference_mode():
             return class_image(preds, dets, rgb.shape[:2], self.cfg, self.classes, depth, depth_guide)

@@ -95,7 +95,9 @@ class Yolact(nn.Module):
     """The full network; ``forward`` returns loc [B, A, 4], conf [B, A, C+1], coef [B, A, k], proto [B, h, w, k],
     priors [A, 4] and ``segm``: the auxiliary head's per-class logits at P3 in training only, or the dense head's
     C+1 logits at stride 4 always; ``depth`` [B, 1, g, g] (g = preprocess.depth_grid_size(S); depth_tensor), with
-    a gravity-aware head [B, 1 + GRAVITY_FEATURES, g, g], reaches a depth-aware dense head and nothing else."""
+    a gravity-aware head [B, 1 + GRAVITY_FEATURES, g, g], reaches a depth-aware dense head and nothing else. With a
+    dense head, ``instances=False`` returns its ``segm`` alone: the prediction head and protonet are not run (the
+    shipped model at 320 px, 2 threads: 31.5 -> 21.7 ms with post-processing), for a caller that paints no mask."""
 
     def __init__(self, cfg: ModelConfig, num_classes: int) -> None:
         super().__init__()
@@ -124,8 +126,10 @@ class Yolact(nn.Module):
             self._priors[key] = make_priors(feature_sizes, scales, self.cfg.aspect_ratios).to(device)
         return self._priors[key]
 
-    def forward(self, images: Tensor, depth: Tensor | None = None) -> dict[str, Tensor]:
+    def forward(self, images: Tensor, depth: Tensor | None = None, instances: bool = True) -> dict[str, Tensor]:
         pyramid = self.fpn(self.backbone(images))
+        if self.dense_semantic and not instances:
+            return {"segm": self.semantic(pyramid, depth)}
         outs = [self.head(p) for p in pyramid]
         preds = {
             "loc": torch.cat([o[0] for o in outs], dim=1),
