@@ -43,15 +43,16 @@ noisy_session:                    # mapped with --set fusion.registration=true (
 
 # The shipped segmenter (issue 8), checked by tests/test_segmenter_regression.py. Issue 8's targets met (README,
 # "Segmentation"; the depth-aware head since the thirteenth session, on a 16-epoch schedule since the fourteenth,
-# 128 channels wide since the fifteenth, reading the pose's gravity since the sixteenth):
-# `make demo` semantic cell accuracy >= 90% (95.2%), ground IoU >= 90% (94.8%) and stairs IoU >= 85% (96.1%; the
+# 128 channels wide since the fifteenth, reading the pose's gravity since the sixteenth, more scenes since the
+# twentieth):
+# `make demo` semantic cell accuracy >= 90% (95.15%), ground IoU >= 90% (94.7%) and stairs IoU >= 85% (95.7%; the
 # RGB head before it 94.4 / 93.9 / 90.8%, and a
 # replay of that one's training on another machine 74.8% stairs IoU: sample_data/README.md), the seed-11 session
-# >= 85% (94.7%), the test split's mask mAP >= 35% by the class image's regions as instances (43.4%, since the
-# nineteenth session; the prototype masks 8.5%). Not met: person/door >= 50% (20.6 / 0%; with the recorded labels
+# >= 85% (94.7%), the test split's mask mAP >= 35% by the class image's regions as instances (44.7%, since the
+# nineteenth session; the prototype masks 8.5%). Not met: person/door >= 50% (23.1 / 0%; with the recorded labels
 # the map's person IoU is 40.9%: the bar is beyond the fusion, not only the segmenter); the test split's mask AP50
-# >= 65% (regions 58.4%, prototype masks 17.1%), per-pixel semantic accuracy >= 92% (91.6% upsampled guided by depth
-# as build-map does, 91.3% bilinear; sample_data/README.md records where the training runs stand). The
+# >= 65% (regions 60.4%, prototype masks 17.1%), per-pixel semantic accuracy >= 92% (91.5% upsampled guided by depth
+# as build-map does; sample_data/README.md records where the training runs stand). The
 # bars below are not the measured figures minus a margin: each says what a map user relies on, against references
 # that do not come from the model:
 # - unseen_scenes: `semcli synth --dataset D --seed 7 --split 0,0,60` (wide domain, scenes never in training,
@@ -62,8 +63,8 @@ noisy_session:                    # mapped with --set fusion.registration=true (
 #   "labels a good part of the stairs" (a floor finder, as every model before the fifth session's, scores 0).
 #   Region AP50 (the class image's regions as instances, class_regions.py) >= 0.5 for ground and stairs: COCO's
 #   match criterion, so the floor and the staircase are found as instances more often than not at good precision
-#   (measured 88.8 / 77.3%; the prototype masks' AP50 61.0 / 14.5%); their mask mAP >= 0.35, issue 8's mask mAP
-#   target, held on this set (measured 45.2%; the wide test split 43.4%).
+#   (measured 88.9 / 76.7%; the prototype masks' AP50 61.0 / 14.5%); their mask mAP >= 0.35, issue 8's mask mAP
+#   target, held on this set (measured 47.3%; the wide test split 44.7%).
 # - demo_map: `semcli build-map` on the sample session (make demo), scored against its ground-truth class grid.
 #   Cell accuracy >= 0.855 is what labelling every cell ground scores (command in README: the floor dominates the
 #   scene), so below it the class layer tells a robot less than "everything is floor"; stairs IoU >= 0.5 is COCO's

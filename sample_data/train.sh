@@ -90,3 +90,24 @@ fi
 from pathlib import Path
 from semcli.segmentation.checkpoint import export_weights
 print('exported epoch', export_weights(Path('$GRAV/best.pt'), Path('$GRAV/export.pt'))['epoch'], 'to $GRAV/export.pt')"
+# Twentieth session: 1,600 images of new wide-domain scenes (seed 31) joined to the training set and that head
+# trained on for a 4-epoch cosine (validation 94.31 against 93.52%, depth-guided). Its best validation epoch is the
+# shipped model:
+#   cp runs/semantic_more/export.pt sample_data/segmenter.pt
+if ! rendered runs/wide1600 train; then
+  "$SEMCLI" synth --dataset runs/wide1600 --seed 31 --split 1600,0,0
+fi
+MORE=runs/semantic_more MORE_EPOCHS=4
+if [ "$(RUN=$MORE done_epochs)" -lt "$MORE_EPOCHS" ]; then
+  if [ ! -f "$MORE/last.pt" ]; then
+    "$SEMCLI" train --data runs/wide3500 --add-data runs/basic1000 --add-data runs/basic800b --add-data runs/wide1600 \
+      --out "$MORE" --no-augment --from "$GRAV/export.pt" --paint-classes "" --trainable semantic \
+      --epochs "$MORE_EPOCHS" --batch-size 16 --optimizer adamw --lr 0.0005 --warmup-iters 50 --threads 2
+  else
+    "$SEMCLI" train --data runs/wide3500 --out "$MORE" --resume
+  fi
+fi
+"$PY" -c "
+from pathlib import Path
+from semcli.segmentation.checkpoint import export_weights
+print('exported epoch', export_weights(Path('$MORE/best.pt'), Path('$MORE/export.pt'))['epoch'], 'to $MORE/export.pt')"
