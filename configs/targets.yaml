@@ -61,9 +61,10 @@ noisy_session:                    # mapped with --set fusion.registration=true (
 #   command): the bars ask a clear margin over that (pixel accuracy 0.65; measured 0.945, the RGB head 0.807).
 #   Mask/box mAP bars only say "detects instances at all" (an untrained model scores 0); stairs IoU >= 0.2 says
 #   "labels a good part of the stairs" (a floor finder, as every model before the fifth session's, scores 0).
-#   Region AP50 (the class image's regions as instances, class_regions.py) >= 0.5 for ground and stairs: COCO's
-#   match criterion, so the floor and the staircase are found as instances more often than not at good precision
-#   (measured 88.9 / 76.7%; the prototype masks' AP50 61.0 / 14.5%); their mask mAP >= 0.35, issue 8's mask mAP
+#   Region AP50 (the class image's regions as instances, class_regions.py) >= 0.5 for ground, stairs and people:
+#   COCO's match criterion, so the floor, the staircase and a person are found as instances more often than not at
+#   good precision (measured 88.9 / 76.7 / 56.7%; the prototype masks' AP50 61.0 / 14.5 / 8.5%; people since the
+#   twentieth session, the head before it 53.2%); their mask mAP >= 0.35, issue 8's mask mAP
 #   target, held on this set (measured 47.3%; the wide test split 44.7%).
 # - demo_map: `semcli build-map` on the sample session (make demo), scored against its ground-truth class grid.
 #   Cell accuracy >= 0.855 is what labelling every cell ground scores (command in README: the floor dominates the
@@ -96,7 +97,7 @@ segmenter:
     stairs_iou: 0.2
     mask_map: 0.01
     box_map: 0.02
-    region_ap50: {ground: 0.5, stairs: 0.5}
+    region_ap50: {ground: 0.5, stairs: 0.5, person: 0.5}
     region_map: 0.35
   real_bag:  # the README's bag command; a wall corner, every cell should be obstacle: a wall mapped as stairs would
     # send a robot up it. Measured 8.8% stairs, 78.0% obstacle; the heads without gravity 17-19% / 68-73%.
