@@ -112,6 +112,10 @@ class Predictor:
         up: np.ndarray | None = None,
         camera: CameraIntrinsics | None = None,
     ) -> tuple[dict[str, torch.Tensor], Detections]:
+        """Outputs and detections (of the ``labels`` classes only, None: all); with a dense head and no class wanted
+        (``labels`` empty) the network's instance branch is not run and there are none."""
+        if labels == [] and self.model.dense_semantic:
+            return self._forward(rgb, depth, up, camera, instances=False), Detections.none(rgb.shape[:2])
         preds = self._forward(rgb, depth, up, camera)
         with torch.inference_mode():
             dets = postprocess(preds, [rgb.shape[:2]], score_threshold=self.score_threshold, labels=labels)[0]
@@ -133,10 +137,6 @@ class Predictor:
         metres aligned to ``rgb``, the guide and, for a depth-aware head, its input; ``up`` in the frame of ``rgb``'s
         ``camera``, a gravity-aware head's other input); masks are made only for the classes it paints, and where it
         paints none (a dense head's labels alone, the shipped model) the network's instance branch is not run."""
-        painted = painted_labels(self.cfg, self.classes)
-        if painted == [] and self.model.dense_semantic:
-            preds, dets = self._forward(rgb, depth, up, camera, instances=False), Detections.none(rgb.shape[:2])
-        else:
-            preds, dets = self._infer(rgb, painted, depth, up, camera)
+        preds, dets = self._infer(rgb, painted_labels(self.cfg, self.classes), depth, up, camera)
         with torch.inference_mode():
             return class_image(preds, dets, rgb.shape[:2], self.cfg, self.classes, depth, depth_guide)
