@@ -1,7 +1,7 @@
 """Segmentation speed on this CPU with 2 threads: model forward per config at its input size, post-processing of
 a frame with 10 instances at 640x480, the lite model's whole frame (resize + model + post-processing), and the
-shipped checkpoint's class image at 848x480 as build-map makes it (bilinear and depth-guided labels), and that
-upsampling alone on a real frame."""
+shipped checkpoint's class image at 848x480 as build-map makes it (bilinear and depth-guided labels), its network
+with and without the instance branch, and that upsampling alone on a real frame."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from semcli.pipeline.register import depth_in_color
 from semcli.segmentation.config import load_model_config
 from semcli.segmentation.postprocess import postprocess
 from semcli.segmentation.predictor import Predictor
-from semcli.segmentation.preprocess import GRAVITY_FEATURES, depth_grid, gravity_grid, to_tensor
+from semcli.segmentation.preprocess import GRAVITY_FEATURES, depth_grid, depth_grid_size, gravity_grid, to_tensor
 from semcli.segmentation.semantic_head import dense_class_image
 from semcli.segmentation.yolact import Yolact, build_model
 from semcli.session.frames import Source
@@ -98,6 +98,26 @@ def test_shipped_class_image_848x480(benchmark, depth_guide: float) -> None:
     args = (rgb, depth, depth_guide, PITCHED_UP, D455_COLOR)
     image = benchmark.pedantic(predictor.class_image, args=args, rounds=20, warmup_rounds=2)
     assert image.shape == (480, 848)
+
+
+@pytest.mark.parametrize("instances", [True, False])
+def test_shipped_network_with_and_without_instances(benchmark, instances: bool) -> None:
+    """The shipped network at its input size with a depth grid: the whole forward and the instance post-processing
+    that makes no mask (what its class image ran before the twentieth session), against the dense head alone
+    (``instances=False``, what it runs now)."""
+    predictor = Predictor.from_checkpoint(REPO_ROOT / "sample_data" / "segmenter.pt")
+    size, model = predictor.cfg.input_size, predictor.model
+    g = depth_grid_size(size)
+    grid = torch.zeros(1, 1 + GRAVITY_FEATURES, g, g)
+
+    def frame() -> dict[str, torch.Tensor]:
+        preds = model(_input(size), grid, instances=instances)
+        if instances:
+            postprocess(preds, [IMAGE_SIZE], 0.3, labels=[])
+        return preds
+
+    with torch.inference_mode():
+        assert "segm" in benchmark.pedantic(frame, rounds=20, warmup_rounds=2)
 
 
 @pytest.mark.parametrize("depth_guide", [0.0, 0.05])

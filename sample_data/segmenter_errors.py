@@ -17,6 +17,10 @@ python sample_data/segmenter_errors.py regions [--model M] [--data runs/wide3500
     `semcli eval` uses), the stairs split and joined too; each from the head's bilinear and its depth-guided labels
     (build-map's default guide); and, for the rules `semcli eval` uses, per class the true instances no instance
     matches (IoU < 0.5), how many of them the head labels under half of, and those ones' median size
+python sample_data/segmenter_errors.py candidates [--model M] [--data runs/wide3500] [--split S]
+    region mask mAP / AP50 and per-class AP50 of the rule `semcli eval` uses (guided labels, the ground split and
+    joined) without candidates, with candidates at probabilities 0.3 / 0.2 / 0.1 / 0.05, with the ground's too, and
+    at duplicate IoU 0.6 / 0.8 (candidates at 0.2): the sweep that chose CANDIDATE_PROBABILITY and DUPLICATE_IOU
 python sample_data/segmenter_errors.py sample-people [--model M] [--map X]
     the sample session's floor cells labelled person (X: `semcli build-map --model M --out X`), how many lie in
     the walking person's footprint, how far the false person pixels lie behind the nearest person pixel, and
@@ -223,6 +227,40 @@ def regions(model: Path, data: Path, split: str) -> None:
               f"{c} under half, median {np.median(small) if small else 0:.0f} pixels")  # fmt: skip
 
 
+@torch.no_grad()
+def candidates(model: Path, data: Path, split: str) -> None:
+    predictor, ds = _model_and_split(model, data, split)
+    variants: dict[str, dict] = {"no candidates": {"candidate_probability": None}}
+    variants |= {f"candidates >= {t}": {"candidate_probability": t} for t in (0.3, 0.2, 0.1, 0.05)}
+    variants["candidates >= 0.1, the ground's too"] = {"candidate_probability": 0.1, "candidate_classes": ds.classes}
+    variants |= {
+        f"candidates >= 0.2, duplicate IoU {d}": {"candidate_probability": 0.2, "duplicate_iou": d} for d in (0.6, 0.8)
+    }
+    results: dict[str, list[dict]] = {name: [] for name in variants}
+    category_ids = ds.category_ids()
+    for i in range(len(ds)):
+        image, target, meta = ds[i]
+        logits = predictor.model(image[None], target["depth"][None])["segm"][0]
+        size = (meta["height"], meta["width"])
+        depth, pose = ds.load_depth(i, size), ds.camera_pose(i, size)
+        heights = None if depth is None or pose is None else pixel_heights(depth, *pose)
+        labels = dense_class_image(logits, size, depth, SegmenterConfig().depth_guide)
+        probabilities = class_probabilities(logits, size)
+        for name, options in variants.items():
+            found = class_regions(labels, probabilities, ds.classes, heights, **options)
+            results[name] += detection_results(
+                meta["image_id"], found.labels, found.scores, found.boxes, found.masks, category_ids
+            )[1]
+    gt = ds.ground_truth()
+    print(f"{split} split, {len(ds)} images: region mask mAP / AP50, AP50 per class ({', '.join(ds.classes)}), %")
+    for name, found in results.items():
+        m = coco_ap(gt, found, "segm")
+        per_class = " / ".join(
+            f"{100 * m.per_class[c]['AP50']:.1f}" for c in ds.classes if m.per_class[c]["AP50"] is not None
+        )
+        print(f"{name}: {100 * m.map:.1f} / {100 * m.ap50:.1f}; {per_class}")
+
+
 def _half_size_logits(model: Path, data: Path, split: str) -> tuple[np.ndarray, np.ndarray]:
     """(N, H/2, W/2, C) float32 logits resized to the image and (N, H/2, W/2) true class ids of a split."""
     predictor, ds = _model_and_split(model, data, split)
@@ -352,6 +390,7 @@ def main() -> None:
     sub.add_parser("surfaces", parents=[with_split])
     sub.add_parser("offsets", parents=[with_data])
     sub.add_parser("regions", parents=[with_split])
+    sub.add_parser("candidates", parents=[with_split])
     people = sub.add_parser("sample-people", parents=[with_model])
     people.add_argument("--map", type=Path, default=None)
     args = parser.parse_args()
@@ -371,6 +410,8 @@ def _run(args: argparse.Namespace) -> None:
         offsets(args.model, args.data)
     elif args.analysis == "regions":
         regions(args.model, args.data, args.split)
+    elif args.analysis == "candidates":
+        candidates(args.model, args.data, args.split)
     else:
         sample_people(args.model, args.map)
 

@@ -38,9 +38,10 @@ FOUR_NEIGHBOURS = ndimage.generate_binary_structure(2, 1)
 CANDIDATE_PROBABILITY = 0.1
 """Each class but the level ones also has the connected regions where the head gives it at least this probability
 as instances (candidates), scored by their mean probability of the class like the class image's regions; those
-hold only pixels the class wins, so a candidate around one scores lower. Chosen on the wide validation split (region
-AP50 54.1% without candidates; 54.8 / 56.0 / 56.7 / 56.6% at 0.3 / 0.2 / 0.1 / 0.05); the ground's candidates
-lose there (its AP50 92.1 -> 88.4%): its split pieces are the instances, a candidate spans them."""
+hold only pixels the class wins, so a candidate around one scores lower. Chosen on the wide validation split with the
+sixteenth session's head (`python sample_data/segmenter_errors.py candidates --model M --split val`: region AP50
+54.1% without candidates; 54.8 / 56.0 / 56.7 / 56.6% at 0.3 / 0.2 / 0.1 / 0.05); the ground's candidates lose there
+(its AP50 92.1 -> 88.4%): its split pieces are the instances, a candidate spans them."""
 DUPLICATE_IOU = 0.7
 """A candidate whose mask IoU with one of its class's regions exceeds this is that region again: left out (at 0.6 /
 0.8 validation's region AP50 is 55.9 / 55.6% with candidates at 0.2, 56.0% at 0.7)."""
@@ -139,14 +140,17 @@ def class_regions(
     jump: float = LEVEL_JUMP_M,
     min_pixels: int = MIN_PIXELS,
     candidate_probability: float | None = CANDIDATE_PROBABILITY,
+    candidate_classes: Collection[str] | None = None,
+    duplicate_iou: float = DUPLICATE_IOU,
 ) -> Detections:
     """Instances of a class image ((H, W) uint8, class index + 1, 0 background; predictor.class_image, so with a
     checkpoint that paints instance masks over the head's labels, partly those masks): the connected regions
     (4-connected) of each class with at least ``min_pixels`` pixels, those of ``level_classes`` split at height
     jumps between two of their pixels and joined at one height (join_levels) when ``heights`` ((H, W) metres, NaN
-    unknown; pixel_heights) are given; each other class's candidates too, the connected regions of at least
-    ``min_pixels`` pixels where its probability is at least ``candidate_probability`` (None: no candidates) that
-    are none of its regions again (DUPLICATE_IOU); at most MAX_REGIONS, the best scored. ``probabilities``: (H, W,
+    unknown; pixel_heights) are given; the candidates of ``candidate_classes`` (None: every class not in
+    ``level_classes``) too, the connected regions of at least ``min_pixels`` pixels where its probability is at
+    least ``candidate_probability`` (None: no candidates) that are none of its regions again (mask IoU above
+    ``duplicate_iou``); at most MAX_REGIONS, the best scored. ``probabilities``: (H, W,
     C+1) the head's per-class probabilities, background first (semantic_head.class_probabilities). Scores: the
     mean probability of the class over the instance; boxes enclose its pixels (x2, y2 exclusive)."""
     labelled = np.take_along_axis(probabilities, class_image[..., None].astype(np.int64), axis=2)[..., 0]
@@ -162,13 +166,14 @@ def class_regions(
             components, count = ndimage.label(region, FOUR_NEIGHBOURS)
         kept, sizes = _components(components, count, labelled, min_pixels)  # a speck left out: size 0, no region
         found += [(score, index, box, components[box] == k) for score, k, box in kept]
-        if name in level_classes or candidate_probability is None:
+        offers = name not in level_classes if candidate_classes is None else name in candidate_classes
+        if not offers or candidate_probability is None:
             continue
         probability = probabilities[..., index + 1]
         candidates, n = ndimage.label(probability >= candidate_probability, FOUR_NEIGHBOURS)
         for score, k, box in _components(candidates, n, probability, min_pixels)[0]:
             inside = candidates[box] == k
-            if _largest_iou(inside, components[box], sizes) <= DUPLICATE_IOU:
+            if _largest_iou(inside, components[box], sizes) <= duplicate_iou:
                 found.append((score, index, box, inside))
     found = sorted(found, key=lambda f: -f[0])[:MAX_REGIONS]
     masks = np.zeros((len(found), *class_image.shape), bool)

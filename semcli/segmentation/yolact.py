@@ -97,7 +97,8 @@ class Yolact(nn.Module):
     C+1 logits at stride 4 always; ``depth`` [B, 1, g, g] (g = preprocess.depth_grid_size(S); depth_tensor), with
     a gravity-aware head [B, 1 + GRAVITY_FEATURES, g, g], reaches a depth-aware dense head and nothing else. With a
     dense head, ``instances=False`` returns its ``segm`` alone: the prediction head and protonet are not run (the
-    shipped model at 320 px, 2 threads: 31.5 -> 21.7 ms with post-processing), for a caller that paints no mask."""
+    shipped model at 320 px, 2 threads, `make bench`'s test_shipped_network_with_and_without_instances: 25.6 ->
+    16.4-18.3 ms, post-processing included), for a caller that paints no mask."""
 
     def __init__(self, cfg: ModelConfig, num_classes: int) -> None:
         super().__init__()
