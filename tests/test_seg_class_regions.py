@@ -202,7 +202,8 @@ def test_class_probabilities_are_the_softmax_of_the_bilinearly_upsampled_logits(
 
 def test_a_person_the_head_is_unsure_of_is_a_candidate_scored_by_its_probability() -> None:
     """A person the head gives 0.3 (background 0.7, so the class image has no person) is one person instance, its
-    exact mask, scored 0.3; the same for the ground is no instance (level classes offer no candidates), and none
+    exact mask, scored 0.3; the same for the ground is no instance (level classes offer no candidates unless named
+    in candidate_classes), and none
     without candidates."""
     labels = np.zeros((H, W), np.uint8)
     p = probabilities(labels)
@@ -216,6 +217,8 @@ def test_a_person_the_head_is_unsure_of_is_a_candidate_scored_by_its_probability
     assert len(class_regions(labels, p, CLASSES, candidate_probability=None)) == 0
     p[..., 1], p[..., 3] = p[..., 3], 0.0
     assert len(class_regions(labels, p, CLASSES)) == 0
+    ground = class_regions(labels, p, CLASSES, candidate_classes=["ground"])  # asked for: the ground offers them
+    assert [CLASSES[c] for c in ground.labels] == ["ground"] and ground.masks[0].sum() == 200
     p[..., 1], p[..., 0] = 0.0, 1.0 - CANDIDATE_PROBABILITY / 2
     p[5:25, 10:20, 4] = CANDIDATE_PROBABILITY / 2
     assert len(class_regions(labels, p, CLASSES)) == 0  # under the candidates' probability: nothing
@@ -223,7 +226,8 @@ def test_a_person_the_head_is_unsure_of_is_a_candidate_scored_by_its_probability
 
 def test_a_candidate_that_repeats_a_region_is_left_out_one_that_extends_it_is_kept() -> None:
     """A labelled door (10x10, probability 0.9) in a halo where the head gives the door 0.2 (background 0.8): a
-    halo one pixel wide above and left of it makes the candidate the door again (IoU 100/121 > 0.7), one five pixels
+    halo one pixel wide above and left of it makes the candidate the door again (IoU 100/121 > 0.7; kept at a
+    duplicate IoU of 0.9), one five pixels
     wide all round (IoU 100/400) a second door instance, scored below the first by its mean probability."""
     labels = np.zeros((H, W), np.uint8)
     labels[10:20, 10:20] = 4
@@ -232,6 +236,7 @@ def test_a_candidate_that_repeats_a_region_is_left_out_one_that_extends_it_is_ke
     p[9:20, 9:20, 0] = 1 - p[9:20, 9:20, 4]
     regions = class_regions(labels, p, CLASSES)
     assert len(regions) == 1 and regions.masks[0].sum() == 100
+    assert [int(m.sum()) for m in class_regions(labels, p, CLASSES, duplicate_iou=0.9).masks] == [100, 121]
     p[5:25, 5:25, 4] = np.where(labels[5:25, 5:25] == 4, 0.9, 0.2)
     p[5:25, 5:25, 0] = 1 - p[5:25, 5:25, 4]
     regions = class_regions(labels, p, CLASSES)
