@@ -203,8 +203,7 @@ def test_class_probabilities_are_the_softmax_of_the_bilinearly_upsampled_logits(
 def test_a_person_the_head_is_unsure_of_is_a_candidate_scored_by_its_probability() -> None:
     """A person the head gives 0.3 (background 0.7, so the class image has no person) is one person instance, its
     exact mask, scored 0.3; the same for the ground is no instance (level classes offer no candidates unless named
-    in candidate_classes), and none
-    without candidates."""
+    in candidate_classes), and none without candidates."""
     labels = np.zeros((H, W), np.uint8)
     p = probabilities(labels)
     p[5:25, 10:20, 0], p[5:25, 10:20, 3] = 0.7, 0.3
