@@ -226,8 +226,8 @@ def test_a_person_the_head_is_unsure_of_is_a_candidate_scored_by_its_probability
 def test_a_candidate_that_repeats_a_region_is_left_out_one_that_extends_it_is_kept() -> None:
     """A labelled door (10x10, probability 0.9) in a halo where the head gives the door 0.2 (background 0.8): a
     halo one pixel wide above and left of it makes the candidate the door again (IoU 100/121 > 0.7; kept at a
-    duplicate IoU of 0.9), one five pixels
-    wide all round (IoU 100/400) a second door instance, scored below the first by its mean probability."""
+    duplicate IoU of 0.9), one five pixels wide all round (IoU 100/400) a second door instance, scored below the
+    first by its mean probability."""
     labels = np.zeros((H, W), np.uint8)
     labels[10:20, 10:20] = 4
     p = probabilities(labels, 0.9)
