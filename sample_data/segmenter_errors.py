@@ -30,6 +30,7 @@ python sample_data/segmenter_errors.py sample-people [--model M] [--map X]
 from __future__ import annotations
 
 import argparse
+from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
@@ -166,6 +167,20 @@ def surfaces(model: Path, data: Path, split: str) -> None:
         print(f"  {name}  {100 * accuracy:5.1f}%  {100 * wrong / max(errors, 1):4.1f}%")
 
 
+def _head_outputs(
+    predictor: Predictor, ds: CocoSegmentation
+) -> Iterator[tuple[dict, torch.Tensor, np.ndarray | None, np.ndarray | None, np.ndarray]]:
+    """Per image of the split: its record, the head's logits, its depth, its pixels' heights along up (None without
+    depth or pose: pixel_heights) and the head's class probabilities at the image's size."""
+    for i in range(len(ds)):
+        image, target, meta = ds[i]
+        logits = predictor.model(image[None], target["depth"][None])["segm"][0]
+        size = (meta["height"], meta["width"])
+        depth, pose = ds.load_depth(i, size), ds.camera_pose(i, size)
+        heights = None if depth is None or pose is None else pixel_heights(depth, *pose)
+        yield meta, logits, depth, heights, class_probabilities(logits, size)
+
+
 @torch.no_grad()
 def regions(model: Path, data: Path, split: str) -> None:
     predictor, ds = _model_and_split(model, data, split)
@@ -180,13 +195,8 @@ def regions(model: Path, data: Path, split: str) -> None:
     category_ids = ds.category_ids()
     missed: dict[str, list[tuple[bool, int]]] = {c: [] for c in ds.classes}  # (under half labelled, pixels)
     matched = dict.fromkeys(ds.classes, 0)
-    for i in range(len(ds)):
-        image, target, meta = ds[i]
-        logits = predictor.model(image[None], target["depth"][None])["segm"][0]
+    for meta, logits, depth, heights, probabilities in _head_outputs(predictor, ds):
         size = (meta["height"], meta["width"])
-        depth, pose = ds.load_depth(i, size), ds.camera_pose(i, size)
-        heights = None if depth is None or pose is None else pixel_heights(depth, *pose)
-        probabilities = class_probabilities(logits, size)
         for guide, sigma in guides.items():
             labels = dense_class_image(logits, size, depth, sigma)
             for rule, (level, candidates) in rules.items():
@@ -238,14 +248,8 @@ def candidates(model: Path, data: Path, split: str) -> None:
     }
     results: dict[str, list[dict]] = {name: [] for name in variants}
     category_ids = ds.category_ids()
-    for i in range(len(ds)):
-        image, target, meta = ds[i]
-        logits = predictor.model(image[None], target["depth"][None])["segm"][0]
-        size = (meta["height"], meta["width"])
-        depth, pose = ds.load_depth(i, size), ds.camera_pose(i, size)
-        heights = None if depth is None or pose is None else pixel_heights(depth, *pose)
-        labels = dense_class_image(logits, size, depth, SegmenterConfig().depth_guide)
-        probabilities = class_probabilities(logits, size)
+    for meta, logits, depth, heights, probabilities in _head_outputs(predictor, ds):
+        labels = dense_class_image(logits, (meta["height"], meta["width"]), depth, SegmenterConfig().depth_guide)
         for name, options in variants.items():
             found = class_regions(labels, probabilities, ds.classes, heights, **options)
             results[name] += detection_results(
