@@ -1,5 +1,6 @@
 """The dense semantic head (semantic_head.py): its shapes, its targets against the evaluator's ground truth, the class
-image it makes with the instance masks, and training it alone on a frozen model (--trainable semantic)."""
+image it makes with the instance masks, and training it alone on a frozen model (--trainable semantic) or with the
+features it reads (--trainable dense)."""
 
 from __future__ import annotations
 
@@ -183,6 +184,34 @@ def test_training_the_semantic_head_alone_keeps_the_model_and_picks_by_pixel_acc
     assert max(pixel) >= 0.9, pixel
 
 
+def test_training_the_dense_path_keeps_the_instance_branch_and_never_runs_it(joint: Path, tmp_path: Path) -> None:
+    """--trainable dense: the backbone, FPN and semantic head learn by the semantic loss alone while the prediction
+    head and protonet keep the checkpoint's weights and are not run; best.pt is the epoch of best pixel accuracy."""
+    data = tmp_path / "data"
+    shutil.copytree(joint / "data", data)
+    shutil.copy(data / "annotations" / "instances_train.json", data / "annotations" / "instances_val.json")
+    shutil.copytree(data / "train", data / "val")
+    base = {"data": data, "out": tmp_path / "run", "batch_size": 4, "seed": 5, "check_data": False}
+    base |= {"optimizer": "adamw", "epochs": 3, "repeat": 10, "lr": 5e-3, "weight_decay": 0.0, "warmup_iters": 5}
+    trainer = Trainer(
+        TrainConfig.model_validate(
+            {**base, "augment": False, "init_from": joint / "run" / "best.pt", "trainable": "dense"}
+        )
+    )
+    calls = []  # the protonet runs once per forward of the instance branch (the prediction head once per level)
+    trainer.model.protonet.register_forward_hook(lambda *_: calls.append(1))
+    trainer.fit()
+    old = load_checkpoint(joint / "run" / "best.pt")["model"]
+    new = load_checkpoint(tmp_path / "run" / "last.pt", for_resume=True)["model"]
+    changed = {name.split(".")[0] for name, tensor in old.items() if not torch.equal(new[name], tensor)}
+    assert changed == {"backbone", "fpn", "semantic"}
+    assert trainer.history[-1]["losses"].keys() == {"semantic", "total"}
+    validations = 3  # each epoch's validation runs the whole network (mask AP); training never does
+    assert len(calls) == validations * len(trainer.val_set), len(calls)
+    pixel = [h["val"]["pixel_accuracy"] for h in trainer.history]
+    assert load_checkpoint(tmp_path / "run" / "best.pt")["epoch"] == int(np.argmax(pixel)) + 1
+
+
 def test_class_pixel_shares_count_each_classs_mask_pixels(joint: Path, tmp_path: Path) -> None:
     """Against the masks rasterised here: each class's share of each image, averaged over the images. One image is
     stored at twice the size (its share counts once, as it trains at the model's size), one annotation states no
@@ -286,9 +315,10 @@ def test_the_train_command_threads_semantic_channels_to_the_head(joint: Path, tm
     assert printed[256] - printed[8] == pytest.approx(built[256] - built[8], abs=0.011)
 
 
-def test_trainable_semantic_needs_a_trained_model_and_a_dense_head(tiny_yaml: Path, tmp_path: Path) -> None:
+@pytest.mark.parametrize("mode", ["semantic", "dense"])
+def test_trainable_semantic_needs_a_trained_model_and_a_dense_head(tiny_yaml: Path, tmp_path: Path, mode: str) -> None:
     write_split(tmp_path / "data", "train", 2, seed=1)
-    base = {"data": tmp_path / "data", "out": tmp_path / "run", "check_data": False, "trainable": "semantic"}
+    base = {"data": tmp_path / "data", "out": tmp_path / "run", "check_data": False, "trainable": mode}
     with pytest.raises(InputError, match="--from"):
         Trainer(TrainConfig.model_validate({**base, "model_name": str(tiny_yaml), "semantic_convs": 2}))
     _checkpoint(tiny_yaml, tmp_path / "old.pt")

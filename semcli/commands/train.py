@@ -71,7 +71,10 @@ PAINT_CLASSES = typer.Option(
     "('' none; default: the checkpoint's or model config's, person,door).",
 )
 TRAINABLE = typer.Option(
-    "all", "--trainable", help="all, or semantic: only the semantic head, on the frozen model from --from."
+    "all",
+    "--trainable",
+    help="all; semantic: only the semantic head, on the frozen model from --from; dense: the class image's path "
+    "(backbone, FPN, semantic head) by the semantic loss, the instance branch kept as --from's.",
 )
 CLASS_BALANCE = typer.Option(
     None,

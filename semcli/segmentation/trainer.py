@@ -93,9 +93,10 @@ class TrainConfig(BaseModel):
     semantic_context: bool | None = None
     """The dense head also reads a context branch on P5 (SemanticHeadConfig.context); added to a checkpoint's head,
     that head reading it through zero weights. None: the checkpoint's or model config's."""
-    trainable: Literal["all", "semantic"] = "all"
-    """semantic: train only the semantic head on a trained model (--from), the rest frozen; best.pt by validation
-    pixel accuracy of the class image (mean IoU with class_balance)."""
+    trainable: Literal["all", "semantic", "dense"] = "all"
+    """semantic: train only the semantic head on a trained model (--from), the rest frozen; dense: the class image's
+    whole path (backbone, FPN and semantic head) by the semantic loss alone, the prediction head and protonet kept as
+    loaded. Both: best.pt by validation pixel accuracy of the class image (mean IoU with class_balance)."""
     epochs: int = Field(12, ge=1)
     batch_size: int = Field(8, ge=1)
     optimizer: Literal["sgd", "adamw"] = "sgd"
@@ -367,12 +368,12 @@ def model_from_checkpoint(
     of that shape and every other weight from the checkpoint (InputError when the checkpoint lacks any of them);
     with only ``gravity_inputs`` (to a depth-aware head) or ``context`` added, that head reading the new inputs
     through zero weights (semantic_head.with_zero_input_channels).
-    ``frozen`` (all but the semantic head stays as loaded): remapped rows would stay random, so the classes must be
-    the checkpoint's (else InputError)."""
+    ``frozen`` (the instance branch stays as loaded): remapped rows would stay random, so the classes must be the
+    checkpoint's (else InputError)."""
     state = load_checkpoint(path)
     if frozen and list(state["classes"]) != classes:
         raise InputError(
-            f"--trainable semantic keeps every other weight of --from {path}: its classes must be the run's "
+            f"--trainable semantic/dense keeps the instance branch of --from {path}: its classes must be the run's "
             f"({', '.join(classes)})"
         )
     saved = model_config_from_dict(state["model_config"], str(path))
@@ -430,7 +431,7 @@ class Trainer:
                 config.init_from,
                 self.classes,
                 config.semantic_convs,
-                frozen=config.trainable == "semantic",
+                frozen=config.trainable != "all",
                 depth_inputs=config.depth_inputs,
                 semantic_channels=config.semantic_channels,
                 gravity_inputs=config.gravity_inputs,
@@ -446,13 +447,15 @@ class Trainer:
                 config.semantic_context,
             )
             model = build_model(self.model_cfg, len(self.classes))
-        if config.trainable == "semantic":
+        if config.trainable != "all":
+            mode = config.trainable
             if state is None and config.init_from is None:
-                raise InputError("--trainable semantic trains the semantic head of a trained model: give --from CKPT")
+                raise InputError(f"--trainable {mode} trains the semantic path of a trained model: give --from CKPT")
             if not model.dense_semantic:
-                raise InputError("--trainable semantic needs a dense semantic head (--semantic-convs N, N > 0)")
+                raise InputError(f"--trainable {mode} needs a dense semantic head (--semantic-convs N, N > 0)")
+            trained = ("semantic.",) if mode == "semantic" else ("semantic.", "backbone.", "fpn.")
             for name, param in model.named_parameters():
-                param.requires_grad_(name.startswith("semantic."))
+                param.requires_grad_(name.startswith(trained))
         if state is None and config.paint_classes is not None:
             self.model_cfg = with_painted_classes(self.model_cfg, config.paint_classes, self.classes)
             model.cfg = self.model_cfg
@@ -497,7 +500,7 @@ class Trainer:
             self.iters_per_epoch = min(self.iters_per_epoch, config.max_iters)
         self.class_weights = self._class_weights() if config.class_balance else None
         self.criterion = YolactLoss(
-            self.model_cfg, semantic_only=config.trainable == "semantic", class_weights=self.class_weights
+            self.model_cfg, semantic_only=config.trainable != "all", class_weights=self.class_weights
         ).to(self.device)
         self.optimizer = self._optimizer()
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, lr_factor(config, self.iters_per_epoch))
@@ -627,9 +630,14 @@ class Trainer:
         """One epoch over this rank's share of the train split; returns mean loss terms (averaged over ranks)."""
         c, net = self.config, self.ddp or self.model
         self.model.train()
-        if c.trainable == "semantic":  # the frozen part also keeps its BatchNorm statistics
+        if c.trainable != "all":  # the frozen part also keeps its BatchNorm statistics
             self.model.eval()
-            self.model.semantic.train()
+            for part in (
+                (self.model.semantic,)
+                if c.trainable == "semantic"
+                else (self.model.semantic, self.model.backbone, self.model.fpn)
+            ):
+                part.train()
         self.train_set.set_epoch(self.epoch)
         order = epoch_order(len(self.train_set) * c.repeat, c.seed, self.epoch, self.dist)
         order = [i % len(self.train_set) for i in order]
@@ -673,7 +681,7 @@ class Trainer:
         targets = [{k: v.to(self.device) for k, v in t.items()} for t in targets]
         depth = torch.stack([t["depth"] for t in targets]) if targets and "depth" in targets[0] else None
         with torch.autocast(device_type=self.device.type, dtype=torch.float16, enabled=self.amp):
-            losses = self.criterion(net(images, depth), targets)
+            losses = self.criterion(net(images, depth, instances=not self.criterion.semantic_only), targets)
         total = losses["total"]
         if not torch.isfinite(total):
             raise SemcliError(f"training diverged: loss is {total.item()} at epoch {self.epoch + 1}")
@@ -729,7 +737,7 @@ class Trainer:
         """Higher is better: validation mask mAP (plus a tie-breaking AP50 share), or the class image's pixel
         accuracy (mean IoU with --class-balance) when only the semantic head trains; else the negative train loss."""
         val = record.get("val")
-        if val and self.config.trainable == "semantic":
+        if val and self.config.trainable != "all":
             return val["mean_iou"] if self.config.class_balance else val["pixel_accuracy"]
         if val:
             return val["mask_map"] + 1e-3 * val["mask_ap50"]
