@@ -239,3 +239,45 @@ def test_gravity_added_to_a_depth_aware_checkpoint_starts_as_its_head(tmp_path: 
     assert first.shape[1] == 4 + GRAVITY_FEATURES and not first[:, 4:].any()
     fresh, _ = model_from_checkpoint(ckpt, CLASSES, frozen=True, semantic_channels=16)  # any other change: a fresh head
     assert not torch.equal(dict(fresh.named_parameters())["semantic.classify.weight"], source.semantic.classify.weight)
+
+
+def test_the_flipped_channels_are_those_of_the_mirrored_scene_with_the_principal_point_mirrored() -> None:
+    """What --mirror relies on: the channels of a floor and an oblique wall seen from a rolled camera, flipped
+    left-right, equal the channels of the flipped depth seen with cx -> W - 1 - cx and the up vector's x negated
+    (the mirrored scene), to float precision."""
+    pose = static_pose(0.7, math.radians(14.0), math.radians(8.0))
+    normal = np.array([math.cos(0.6), math.sin(0.6), 0.0])  # a wall at an angle to the view: no symmetry to hide in
+    floor = _plane_depth(pose, np.array([0.0, 0.0, 1.0]), 0.0)
+    wall = _plane_depth(pose, normal, 1.8 + pose.translation @ normal)
+    depth = np.where((wall > 0) & ((floor == 0) | (wall < floor)), wall, floor)
+    mirrored = CameraIntrinsics(WIDTH, HEIGHT, CAMERA.fx, CAMERA.fy, WIDTH - 1 - CAMERA.cx, CAMERA.cy)
+    up = pose.up * np.array([-1.0, 1.0, 1.0])
+    flipped = gravity_grid(depth, pose.up, CAMERA)[:, :, ::-1]
+    seen = gravity_grid(np.ascontiguousarray(depth[:, ::-1]), up, mirrored)
+    assert flipped[3].sum() > 0.5 * G * G and np.ptp(flipped[1][flipped[0] > 0]) > 0.5  # both surfaces in view
+    np.testing.assert_allclose(seen, flipped, atol=1e-5)
+
+
+def test_mirror_flips_half_the_samples_with_their_depth_inputs_the_same_way_each_run(rendered: Path) -> None:
+    plain = CocoSegmentation(rendered, "train", CLASSES, 96, depth=True, gravity=True)
+    flips = []
+    for epoch in (0, 1):
+        mirrored = CocoSegmentation(rendered, "train", CLASSES, 96, depth=True, gravity=True, mirror=True)
+        mirrored.set_epoch(epoch)
+        for i in range(len(plain)):
+            (a, ta, _), (b, tb, _) = plain[i], mirrored[i]
+            flipped = not torch.equal(a, b)
+            expect = {k: v.flip(-1) if flipped else v for k, v in ta.items() if k in ("masks", "depth")}
+            torch.testing.assert_close(b, a.flip(-1) if flipped else a, rtol=0, atol=0)
+            for key, value in expect.items():
+                torch.testing.assert_close(tb[key], value, rtol=0, atol=0, msg=key)
+            boxes = ta["boxes"][:, [2, 1, 0, 3]] * torch.tensor([-1.0, 1.0, -1.0, 1.0]) + torch.tensor([1.0, 0, 1, 0])
+            torch.testing.assert_close(tb["boxes"], boxes if flipped else ta["boxes"])
+            torch.testing.assert_close(mirrored[i][0], b, rtol=0, atol=0)  # the same sample when read again
+            flips.append(flipped)
+    n = len(plain)
+    assert 0 < sum(flips[:n]) < n and flips[:n] != flips[n:]  # some of each, and the epoch picks anew
+    with pytest.raises(ValueError, match="already mirrors"):
+        CocoSegmentation(rendered, "train", CLASSES, 96, train=True, mirror=True)
+    with pytest.raises(InputError, match="--mirror"):
+        Trainer(TrainConfig.model_validate({"data": rendered, "out": rendered / "run", "mirror": True}))

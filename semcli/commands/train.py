@@ -100,6 +100,11 @@ RESUME = typer.Option(
 )
 REPEAT = typer.Option(1, "--repeat", min=1, help="Passes over the train split per epoch (tiny data sets).")
 AUGMENT = typer.Option(True, "--augment/--no-augment", help="SSD-style augmentation of training images.")
+MIRROR = typer.Option(
+    False,
+    "--mirror",
+    help="With --no-augment: flip half the training images left-right, their depth (and gravity) inputs too.",
+)
 STOP_AFTER = typer.Option(
     None,
     "--stop-after",
@@ -195,6 +200,7 @@ def train_command(
     max_iters: int = MAX_ITERS,
     repeat: int = REPEAT,
     augment: bool = AUGMENT,
+    mirror: bool = MIRROR,
     resume: bool = RESUME,
     stop_after: int = STOP_AFTER,
     export: Path = EXPORT,

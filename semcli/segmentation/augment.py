@@ -139,14 +139,17 @@ def random_crop(sample: Sample, rng: np.random.Generator, tries: int = 50) -> Sa
             return Sample(image, boxes, kept.labels, masks)
 
 
-def mirror(sample: Sample, rng: np.random.Generator) -> Sample:
-    """With probability 1/2 flip the image, masks and boxes left-right."""
-    if rng.random() < 0.5:
-        return sample
+def flip_left_right(sample: Sample) -> Sample:
+    """The image, masks and boxes mirrored left-right."""
     w = sample.image.shape[1]
     boxes = sample.boxes.copy()
     boxes[:, [0, 2]] = w - sample.boxes[:, [2, 0]]
     return Sample(sample.image[:, ::-1].copy(), boxes, sample.labels, sample.masks[:, :, ::-1].copy())
+
+
+def mirror(sample: Sample, rng: np.random.Generator) -> Sample:
+    """With probability 1/2 flip the image, masks and boxes left-right."""
+    return sample if rng.random() < 0.5 else flip_left_right(sample)
 
 
 def resize(sample: Sample, size: int) -> Sample:

@@ -26,7 +26,7 @@ from torch.utils.data import ConcatDataset, Dataset
 
 from semcli.errors import InputError
 from semcli.geometry import CameraIntrinsics
-from semcli.segmentation.augment import Sample, augment, corrupt_depth, corrupt_up, resize
+from semcli.segmentation.augment import Sample, augment, corrupt_depth, corrupt_up, flip_left_right, resize
 from semcli.segmentation.layout import PINHOLE_FIELD, UP_FIELD, depth_file, depth_folder
 from semcli.segmentation.preprocess import MEAN, depth_grid, depth_grid_size, depth_input, to_tensor
 from semcli.session.folders import load_depth_mm
@@ -159,7 +159,10 @@ class CocoSegmentation(Dataset):
     turned into preprocess.depth_input's gravity channels after it (zeros for a record without them); meta is
     dict(image_id, height, width). Training samples are augmented with a generator seeded by (seed, epoch, index),
     so a run is reproducible and a resumed run sees the same samples; ``depth_noise`` corrupts the depth grid and
-    the up vector likewise (augment.corrupt_depth, corrupt_up), augmented or not.
+    the up vector likewise (augment.corrupt_depth, corrupt_up), augmented or not. ``mirror`` (without ``train``)
+    flips half the samples left-right, seeded likewise, their depth input too: the gravity channels of a flipped grid
+    are those of the mirrored scene seen with the principal point mirrored (cx -> W - 1 - cx), so a depth-aware head
+    also trains on mirrored scenes.
     """
 
     def __init__(
@@ -174,9 +177,12 @@ class CocoSegmentation(Dataset):
         depth: bool = False,
         depth_noise: bool = False,
         gravity: bool = False,
+        mirror: bool = False,
     ) -> None:
         if depth and train:
             raise ValueError("augmentation does not move the depth: a depth input needs train=False")
+        if mirror and train:
+            raise ValueError("augmentation already mirrors: mirror is for train=False")
         if gravity and not depth:
             raise ValueError("the gravity channels follow the depth input: gravity needs depth")
         self.files = split_files(data_dir, split)
@@ -188,7 +194,7 @@ class CocoSegmentation(Dataset):
         self.labels = category_to_label(self.coco, self.classes)
         self.image_ids = sorted(self.coco.imgs)
         self.input_size = input_size
-        self.train = train
+        self.train, self.mirror = train, mirror
         self.seed = seed
         self.epoch = 0
         self.mean_rgb = np.asarray(MEAN, dtype=np.float32)
@@ -273,6 +279,9 @@ class CocoSegmentation(Dataset):
             sample = augment(sample, self.input_size, self.mean_rgb, rng)
         else:
             sample = resize(sample, self.input_size)
+        flipped = self.mirror and np.random.default_rng([self.seed, self.epoch, index, 3]).random() < 0.5
+        if flipped:
+            sample = flip_left_right(sample)
         image = to_tensor(sample.image, self.input_size)[0]
         target = {
             "boxes": torch.from_numpy(sample.boxes / self.input_size).float(),
@@ -280,7 +289,8 @@ class CocoSegmentation(Dataset):
             "masks": torch.from_numpy(sample.masks).float(),
         }
         if self.depth:
-            target["depth"] = self._depth_input(index, rgb.shape[:2])
+            depth = self._depth_input(index, rgb.shape[:2])
+            target["depth"] = depth.flip(-1) if flipped else depth
         meta = {"image_id": int(self.image_ids[index]), "height": rgb.shape[0], "width": rgb.shape[1]}
         return image, target, meta
 

@@ -126,6 +126,8 @@ class TrainConfig(BaseModel):
     the validation mean IoU, since pixel accuracy rewards the majority classes the weights trade away."""
     augment: bool = True
     """SSD-style augmentation of training images (off: only the resize, e.g. to overfit on purpose)."""
+    mirror: bool = False
+    """Without augment: half the training images flipped left-right, their depth input too (CocoSegmentation)."""
     max_iters: int | None = Field(None, ge=1)
     """Cap on iterations per epoch (quick runs)."""
     check_data: bool = True
@@ -465,6 +467,8 @@ class Trainer:
         self.model = model.to(self.device)
         size, depth = self.model_cfg.input_size, self.model_cfg.semantic_head.depth_inputs
         gravity = self.model_cfg.semantic_head.gravity_inputs
+        if config.mirror and config.augment:
+            raise InputError("--mirror is the flip of a --no-augment run (the SSD augmentation already mirrors)")
         if depth and config.augment:
             raise InputError(
                 "the model's semantic head reads depth (--depth-inputs, or a depth-aware --from), which augmentation "
@@ -477,6 +481,7 @@ class Trainer:
                 self.classes,
                 size,
                 train=config.augment,
+                mirror=config.mirror,
                 seed=config.seed,
                 depth=depth,
                 depth_noise=depth,
