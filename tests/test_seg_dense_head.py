@@ -203,8 +203,11 @@ def test_training_the_dense_path_keeps_the_instance_branch_and_never_runs_it(joi
     trainer.fit()
     old = load_checkpoint(joint / "run" / "best.pt")["model"]
     new = load_checkpoint(tmp_path / "run" / "last.pt", for_resume=True)["model"]
-    changed = {name.split(".")[0] for name, tensor in old.items() if not torch.equal(new[name], tensor)}
-    assert changed == {"backbone", "fpn", "semantic"}
+    params = dict(trainer.model.named_parameters())
+    changed = {name for name in params if not torch.equal(new[name], old[name])}
+    assert changed == {name for name, param in params.items() if param.requires_grad}  # each one trained has learnt
+    assert {name.split(".")[0] for name in changed} == {"backbone", "fpn", "semantic"}
+    assert not any(name.startswith("fpn.down.") for name in changed)  # P6/P7: the instance branch's levels
     assert trainer.history[-1]["losses"].keys() == {"semantic", "total"}
     validations = 3  # each epoch's validation runs the whole network (mask AP); training never does
     assert len(calls) == validations * len(trainer.val_set), len(calls)
@@ -316,7 +319,9 @@ def test_the_train_command_threads_semantic_channels_to_the_head(joint: Path, tm
 
 
 @pytest.mark.parametrize("mode", ["semantic", "dense"])
-def test_trainable_semantic_needs_a_trained_model_and_a_dense_head(tiny_yaml: Path, tmp_path: Path, mode: str) -> None:
+def test_trainable_semantic_or_dense_needs_a_trained_model_and_a_dense_head(
+    tiny_yaml: Path, tmp_path: Path, mode: str
+) -> None:
     write_split(tmp_path / "data", "train", 2, seed=1)
     base = {"data": tmp_path / "data", "out": tmp_path / "run", "check_data": False, "trainable": mode}
     with pytest.raises(InputError, match="--from"):

@@ -42,19 +42,21 @@ FIRST_DEPTH_CONV = "semantic.depth.0.weight"
 """The model state key of the depth branch's first conv, the one that reads the input channels."""
 
 
-def _cell_rays() -> np.ndarray:
+def _cell_rays(camera: CameraIntrinsics = CAMERA) -> np.ndarray:
     """(G, G, 3) camera-frame rays (z = 1) through the grid's cell centres, the image stretched to the grid."""
-    fx, fy, cx, cy = CAMERA.fx, CAMERA.fy, CAMERA.cx, CAMERA.cy
+    fx, fy, cx, cy = camera.fx, camera.fy, camera.cx, camera.cy
     centres = np.arange(G) + 0.5
     u, v = centres * WIDTH / G - 0.5, centres * HEIGHT / G - 0.5
     x, y = np.meshgrid((u - cx) / fx, (v - cy) / fy)
     return np.stack([x, y, np.ones_like(x)], axis=-1)
 
 
-def _plane_depth(pose: RigidTransform, normal: np.ndarray, offset: float) -> np.ndarray:
+def _plane_depth(
+    pose: RigidTransform, normal: np.ndarray, offset: float, camera: CameraIntrinsics = CAMERA
+) -> np.ndarray:
     """(G, G) depth (z along the optical axis) where each cell's ray meets the map plane n·p = offset, 0 where it
     meets it behind the camera or not at all."""
-    rays = _cell_rays() @ pose.rotation.T  # in the map frame, one unit of depth each
+    rays = _cell_rays(camera) @ pose.rotation.T  # in the map frame, one unit of depth each
     along = rays @ normal
     t = (offset - pose.translation @ normal) / np.where(np.abs(along) > 1e-9, along, np.nan)
     return np.nan_to_num(np.where(t > 0, t, 0.0)).astype(np.float32)
@@ -247,15 +249,18 @@ def test_the_flipped_channels_are_those_of_the_mirrored_scene_with_the_principal
     (the mirrored scene), to float precision."""
     pose = static_pose(0.7, math.radians(14.0), math.radians(8.0))
     normal = np.array([math.cos(0.6), math.sin(0.6), 0.0])  # a wall at an angle to the view: no symmetry to hide in
-    floor = _plane_depth(pose, np.array([0.0, 0.0, 1.0]), 0.0)
-    wall = _plane_depth(pose, normal, 1.8 + pose.translation @ normal)
+    camera = CameraIntrinsics(WIDTH, HEIGHT, 70.0, 70.0, 41.0, 35.5)  # off centre: its mirror is another camera
+    floor = _plane_depth(pose, np.array([0.0, 0.0, 1.0]), 0.0, camera)
+    wall = _plane_depth(pose, normal, 1.8 + pose.translation @ normal, camera)
     depth = np.where((wall > 0) & ((floor == 0) | (wall < floor)), wall, floor)
-    mirrored = CameraIntrinsics(WIDTH, HEIGHT, CAMERA.fx, CAMERA.fy, WIDTH - 1 - CAMERA.cx, CAMERA.cy)
+    mirrored = CameraIntrinsics(WIDTH, HEIGHT, camera.fx, camera.fy, WIDTH - 1 - camera.cx, camera.cy)
     up = pose.up * np.array([-1.0, 1.0, 1.0])
-    flipped = gravity_grid(depth, pose.up, CAMERA)[:, :, ::-1]
+    flipped = gravity_grid(depth, pose.up, camera)[:, :, ::-1]
     seen = gravity_grid(np.ascontiguousarray(depth[:, ::-1]), up, mirrored)
     assert flipped[3].sum() > 0.5 * G * G and np.ptp(flipped[1][flipped[0] > 0]) > 0.5  # both surfaces in view
     np.testing.assert_allclose(seen, flipped, atol=1e-5)
+    unmirrored = gravity_grid(np.ascontiguousarray(depth[:, ::-1]), up, camera)
+    assert np.abs(unmirrored - flipped).max() > 0.05  # the principal point's mirror matters
 
 
 def test_mirror_flips_half_the_samples_with_their_depth_inputs_the_same_way_each_run(rendered: Path) -> None:
@@ -279,5 +284,5 @@ def test_mirror_flips_half_the_samples_with_their_depth_inputs_the_same_way_each
     assert 0 < sum(flips[:n]) < n and flips[:n] != flips[n:]  # some of each, and the epoch picks anew
     with pytest.raises(ValueError, match="already mirrors"):
         CocoSegmentation(rendered, "train", CLASSES, 96, train=True, mirror=True)
-    with pytest.raises(InputError, match="--mirror"):
+    with pytest.raises(InputError, match="--mirror"):  # before any model is built
         Trainer(TrainConfig.model_validate({"data": rendered, "out": rendered / "run", "mirror": True}))

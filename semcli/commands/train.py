@@ -74,7 +74,7 @@ TRAINABLE = typer.Option(
     "all",
     "--trainable",
     help="all; semantic: only the semantic head, on the frozen model from --from; dense: the class image's path "
-    "(backbone, FPN, semantic head) by the semantic loss, the instance branch kept as --from's.",
+    "(backbone, FPN, semantic head) by the semantic loss, the prediction head and protonet weights kept as --from's.",
 )
 CLASS_BALANCE = typer.Option(
     None,

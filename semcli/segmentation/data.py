@@ -161,8 +161,8 @@ class CocoSegmentation(Dataset):
     so a run is reproducible and a resumed run sees the same samples; ``depth_noise`` corrupts the depth grid and
     the up vector likewise (augment.corrupt_depth, corrupt_up), augmented or not. ``mirror`` (without ``train``)
     flips half the samples left-right, seeded likewise, their depth input too: the gravity channels of a flipped grid
-    are those of the mirrored scene seen with the principal point mirrored (cx -> W - 1 - cx), so a depth-aware head
-    also trains on mirrored scenes.
+    are those of the mirrored scene (the up vector's x negated) seen with the principal point mirrored
+    (cx -> W - 1 - cx), so a depth-aware head also trains on mirrored scenes.
     """
 
     def __init__(

@@ -23,8 +23,8 @@ def conv_norm(cin: int, cout: int, kernel: int, stride: int = 1, norm: str = "no
 
 
 class FPN(nn.Module):
-    """``forward([C3, C4, C5])`` -> [P3, P4, P5, P6, P7], all with ``channels`` channels; ``norm`` applies to the
-    smoothing and downsampling convs."""
+    """``forward([C3, C4, C5])`` -> [P3, P4, P5, P6, P7], all with ``channels`` channels (``extra=False``: P3-P5, for
+    a caller that reads no coarser level); ``norm`` applies to the smoothing and downsampling convs."""
 
     def __init__(self, in_channels: list[int], channels: int, norm: str = "none") -> None:
         super().__init__()
@@ -32,7 +32,7 @@ class FPN(nn.Module):
         self.smooth = nn.ModuleList(conv_norm(channels, channels, 3, norm=norm) for _ in in_channels)
         self.down = nn.ModuleList(conv_norm(channels, channels, 3, stride=2, norm=norm) for _ in range(2))
 
-    def forward(self, feats: list[Tensor]) -> list[Tensor]:
+    def forward(self, feats: list[Tensor], extra: bool = True) -> list[Tensor]:
         x: Tensor | None = None
         merged: list[Tensor] = []
         for lateral, c in zip(reversed(self.lateral), reversed(feats), strict=True):
@@ -44,6 +44,6 @@ class FPN(nn.Module):
             )
             merged.append(x)
         outs = [functional.relu(smooth(m)) for smooth, m in zip(self.smooth, reversed(merged), strict=True)]
-        for down in self.down:
+        for down in self.down if extra else ():
             outs.append(down(outs[-1]))
         return outs

@@ -51,7 +51,7 @@ def balanced_class_weights(shares: Sequence[float], balance: float) -> list[floa
 
 class YolactLoss(nn.Module):
     """``forward(preds, targets)`` -> {"class", "box", "mask", "semantic", "total"} (shapes: Yolact.forward;
-    targets as CocoSegmentation's). ``semantic_only``: just the semantic term (training the head alone);
+    targets as CocoSegmentation's). ``semantic_only``: just the semantic term (--trainable semantic or dense);
     ``class_weights``: the dense head's per-class cross-entropy weights (background first), None for equal ones; a
     buffer, so ``.to(device)`` moves them with the module."""
 

@@ -55,6 +55,9 @@ LOSS_ABBREV = {"class": "cls", "semantic": "sem"}
 """Short column names of loss terms in the console tables."""
 PROBLEMS_SHOWN = 10
 """How many data-set problems the check lists one by one (all are counted)."""
+TRAINED_PARTS = {"semantic": ("semantic",), "dense": ("semantic", "backbone", "fpn.lateral", "fpn.smooth")}
+"""The modules a semantic-only run (--trainable semantic / dense) trains; the rest keeps --from's weights and
+BatchNorm statistics. The dense head reads P3-P5, so the FPN's P6/P7 convs get no gradient and stay too."""
 
 
 class TrainConfig(BaseModel):
@@ -96,7 +99,8 @@ class TrainConfig(BaseModel):
     trainable: Literal["all", "semantic", "dense"] = "all"
     """semantic: train only the semantic head on a trained model (--from), the rest frozen; dense: the class image's
     whole path (backbone, FPN and semantic head) by the semantic loss alone, the prediction head and protonet kept as
-    loaded. Both: best.pt by validation pixel accuracy of the class image (mean IoU with class_balance)."""
+    loaded (their masks change with the features they read). Both (TRAINED_PARTS): best.pt by validation pixel
+    accuracy of the class image (mean IoU with class_balance)."""
     epochs: int = Field(12, ge=1)
     batch_size: int = Field(8, ge=1)
     optimizer: Literal["sgd", "adamw"] = "sgd"
@@ -122,7 +126,7 @@ class TrainConfig(BaseModel):
     """Passes over the train split per epoch (tiny data sets: fewer, longer epochs)."""
     class_balance: float = Field(0.0, ge=0, le=1)
     """Weight the dense head's cross-entropy by pixel share^-class_balance of each class in the train split(s)
-    (loss.balanced_class_weights; 0.5: inverse square root); with --trainable semantic, best.pt is then chosen by
+    (loss.balanced_class_weights; 0.5: inverse square root); with --trainable semantic or dense, best.pt is chosen by
     the validation mean IoU, since pixel accuracy rewards the majority classes the weights trade away."""
     augment: bool = True
     """SSD-style augmentation of training images (off: only the resize, e.g. to overfit on purpose)."""
@@ -405,6 +409,8 @@ class Trainer:
     """One training run: build (or resume) the state from a TrainConfig, then fit() epoch by epoch."""
 
     def __init__(self, config: TrainConfig, *, resume: bool = False, console: Console | None = None) -> None:
+        if config.mirror and config.augment:
+            raise InputError("--mirror is the flip of a --no-augment run (the SSD augmentation already mirrors)")
         if config.device.startswith("cuda") and not torch.cuda.is_available():
             raise InputError(f"--device {config.device}: CUDA is not available on this machine")
         self.dist = init_distributed(config.device)
@@ -455,7 +461,7 @@ class Trainer:
                 raise InputError(f"--trainable {mode} trains the semantic path of a trained model: give --from CKPT")
             if not model.dense_semantic:
                 raise InputError(f"--trainable {mode} needs a dense semantic head (--semantic-convs N, N > 0)")
-            trained = ("semantic.",) if mode == "semantic" else ("semantic.", "backbone.", "fpn.")
+            trained = tuple(f"{part}." for part in TRAINED_PARTS[mode])
             for name, param in model.named_parameters():
                 param.requires_grad_(name.startswith(trained))
         if state is None and config.paint_classes is not None:
@@ -467,8 +473,6 @@ class Trainer:
         self.model = model.to(self.device)
         size, depth = self.model_cfg.input_size, self.model_cfg.semantic_head.depth_inputs
         gravity = self.model_cfg.semantic_head.gravity_inputs
-        if config.mirror and config.augment:
-            raise InputError("--mirror is the flip of a --no-augment run (the SSD augmentation already mirrors)")
         if depth and config.augment:
             raise InputError(
                 "the model's semantic head reads depth (--depth-inputs, or a depth-aware --from), which augmentation "
@@ -637,12 +641,8 @@ class Trainer:
         self.model.train()
         if c.trainable != "all":  # the frozen part also keeps its BatchNorm statistics
             self.model.eval()
-            for part in (
-                (self.model.semantic,)
-                if c.trainable == "semantic"
-                else (self.model.semantic, self.model.backbone, self.model.fpn)
-            ):
-                part.train()
+            for part in TRAINED_PARTS[c.trainable]:
+                self.model.get_submodule(part).train()
         self.train_set.set_epoch(self.epoch)
         order = epoch_order(len(self.train_set) * c.repeat, c.seed, self.epoch, self.dist)
         order = [i % len(self.train_set) for i in order]
@@ -740,7 +740,8 @@ class Trainer:
 
     def _selection_score(self, record: dict[str, Any]) -> float:
         """Higher is better: validation mask mAP (plus a tie-breaking AP50 share), or the class image's pixel
-        accuracy (mean IoU with --class-balance) when only the semantic head trains; else the negative train loss."""
+        accuracy (mean IoU with --class-balance) when only the semantic loss trains (--trainable semantic or dense);
+        else the negative train loss."""
         val = record.get("val")
         if val and self.config.trainable != "all":
             return val["mean_iou"] if self.config.class_balance else val["pixel_accuracy"]

@@ -96,7 +96,7 @@ class Yolact(nn.Module):
     priors [A, 4] and ``segm``: the auxiliary head's per-class logits at P3 in training only, or the dense head's
     C+1 logits at stride 4 always; ``depth`` [B, 1, g, g] (g = preprocess.depth_grid_size(S); depth_tensor), with
     a gravity-aware head [B, 1 + GRAVITY_FEATURES, g, g], reaches a depth-aware dense head and nothing else. With a
-    dense head, ``instances=False`` returns its ``segm`` alone: the prediction head and protonet are not run (the
+    dense head, ``instances=False`` returns its ``segm`` alone: the prediction head, protonet and P6/P7 are not run (the
     shipped model at 320 px, 2 threads, `make bench`'s test_shipped_network_with_and_without_instances: 25.6 ->
     16.4-18.3 ms, post-processing included), for a caller that paints no mask."""
 
@@ -128,8 +128,9 @@ class Yolact(nn.Module):
         return self._priors[key]
 
     def forward(self, images: Tensor, depth: Tensor | None = None, instances: bool = True) -> dict[str, Tensor]:
-        pyramid = self.fpn(self.backbone(images))
-        if self.dense_semantic and not instances:
+        dense_only = self.dense_semantic and not instances
+        pyramid = self.fpn(self.backbone(images), extra=not dense_only)
+        if dense_only:
             return {"segm": self.semantic(pyramid, depth)}
         outs = [self.head(p) for p in pyramid]
         preds = {
