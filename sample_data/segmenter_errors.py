@@ -89,8 +89,8 @@ def test_split(model: Path, data: Path, split: str, every: int) -> None:
     for i in indices:
         image, target, meta = ds[i]
         x, d = image[None], target["depth"][None]
-        logits = net(x, d)["segm"][0]
-        mirrored = net(x.flip(-1), d.flip(-1))["segm"][0].flip(-1)
+        logits = net(x, d, instances=False)["segm"][0]
+        mirrored = net(x.flip(-1), d.flip(-1), instances=False)["segm"][0].flip(-1)
         truth = ground_truth_class_image(ds.coco, meta["image_id"], ds.labels)
         size = truth.shape
         plain += _confusion(truth, dense_class_image(logits, size), n)
@@ -139,7 +139,7 @@ def surfaces(model: Path, data: Path, split: str) -> None:
     for i in range(len(ds)):
         image, target, meta = ds[i]
         truth = ground_truth_class_image(ds.coco, meta["image_id"], ds.labels)
-        labels = dense_class_image(net(image[None], target["depth"][None])["segm"][0], truth.shape)
+        labels = dense_class_image(net(image[None], target["depth"][None], instances=False)["segm"][0], truth.shape)
         record = ds.coco.imgs[meta["image_id"]]
         wrong_per_image.append((int((labels != truth).sum()), float((labels == truth).mean()), record["file_name"]))
         depth = ds.load_depth(i, truth.shape)
@@ -174,7 +174,7 @@ def _head_outputs(
     depth or pose: pixel_heights) and the head's class probabilities at the image's size."""
     for i in range(len(ds)):
         image, target, meta = ds[i]
-        logits = predictor.model(image[None], target["depth"][None])["segm"][0]
+        logits = predictor.model(image[None], target["depth"][None], instances=False)["segm"][0]
         size = (meta["height"], meta["width"])
         depth, pose = ds.load_depth(i, size), ds.camera_pose(i, size)
         heights = None if depth is None or pose is None else pixel_heights(depth, *pose)
@@ -271,7 +271,7 @@ def _half_size_logits(model: Path, data: Path, split: str) -> tuple[np.ndarray, 
     logits, truths = [], []
     for i in range(len(ds)):
         image, target, meta = ds[i]
-        out = predictor.model(image[None], target["depth"][None])["segm"][0]
+        out = predictor.model(image[None], target["depth"][None], instances=False)["segm"][0]
         truth = ground_truth_class_image(ds.coco, meta["image_id"], ds.labels)
         hwc = np.ascontiguousarray(out.float().permute(1, 2, 0).numpy())
         up = cv2.resize(hwc, truth.shape[::-1], interpolation=cv2.INTER_LINEAR)  # as dense_class_image
@@ -362,7 +362,7 @@ def sample_people(model: Path, map_dir: Path | None) -> None:
         )  # as build-map's segmenter, guide 0.05
         m_centre += _confusion(truth_px, labels, 6)
         grid = depth_tensor(depth, size, predictor.cfg.semantic_head.gravity_inputs, up, frame.color_intrinsics)
-        logits = predictor.model(to_tensor(frame.color, size), grid)["segm"][0]
+        logits = predictor.model(to_tensor(frame.color, size), grid, instances=False)["segm"][0]
         m_nearest += _confusion(truth_px, _nearest_surface_labels(logits, depth, 0.05), 6)
         is_person = labels == person
         nearest = ndimage.minimum_filter(np.where(is_person & (depth > 0), depth, np.inf), size=15)
