@@ -21,7 +21,7 @@ from semcli.cli import app
 from semcli.errors import InputError
 from semcli.segmentation import predictor as predictor_module
 from semcli.segmentation.check import class_pixel_shares
-from semcli.segmentation.checkpoint import load_checkpoint, save_checkpoint
+from semcli.segmentation.checkpoint import blend_weights, load_checkpoint, save_checkpoint
 from semcli.segmentation.config import load_model_config
 from semcli.segmentation.data import CocoSegmentation, annotation_mask
 from semcli.segmentation.postprocess import Detections, postprocess
@@ -408,3 +408,51 @@ def test_a_predictor_that_paints_no_mask_runs_no_instance_branch_and_makes_the_s
         asked.clear()
         np.testing.assert_array_equal(predictor.class_image(rgb), expected)
         assert asked == [False]
+
+
+def test_train_export_blends_the_tuned_weights_with_the_start(joint: Path, tmp_path: Path) -> None:
+    """`semcli train --from S --export X --blend B`: X holds (1 - B) S + B best.pt, weight by weight (float64
+    arithmetic here), with best.pt's config; the blend's ends predict as S and best.pt do; bad uses are one-line
+    errors naming what is wrong."""
+    data = tmp_path / "data"
+    shutil.copytree(joint / "data", data)
+    write_split(data, "val", 2, seed=9)
+    start, run = joint / "run" / "best.pt", tmp_path / "run"
+    args = ["train", "--data", str(data), "--out", str(run), "--from", str(start), "--trainable", "dense"]
+    args += ["--no-augment", "--epochs", "1", "--max-iters", "3", "--batch-size", "4", "--lr", "0.005"]
+    result = CliRunner().invoke(app, [*args, "--export", str(tmp_path / "x.pt"), "--blend", "0.25"])
+    assert result.exit_code == 0, result.output
+    a, b = load_checkpoint(start)["model"], load_checkpoint(run / "best.pt")["model"]
+    blend = load_checkpoint(tmp_path / "x.pt")
+    assert blend["record"]["blend"] == {"start": str(start), "tuned": str(run / "best.pt"), "alpha": 0.25}
+    moved = [k for k in b if b[k].is_floating_point() and not torch.equal(a[k], b[k])]
+    assert moved  # the run learnt, so the blend is neither end
+    for key, tuned in b.items():
+        if tuned.is_floating_point():
+            expected = 0.75 * a[key].double() + 0.25 * tuned.double()
+            torch.testing.assert_close(blend["model"][key].double(), expected, rtol=1e-6, atol=1e-7, msg=key)
+        else:
+            assert torch.equal(blend["model"][key], tuned), key
+
+    rgb = np.random.default_rng(0).integers(0, 255, (48, 64, 3), np.uint8)
+    ends = {}
+    for alpha in (0.0, 1.0):
+        result = CliRunner().invoke(
+            app, [*args, "--resume", "--export", str(tmp_path / f"{alpha}.pt"), "--blend", str(alpha)]
+        )
+        assert result.exit_code == 0, result.output
+        ends[alpha] = Predictor.from_checkpoint(tmp_path / f"{alpha}.pt").class_image(rgb)
+    np.testing.assert_array_equal(ends[0.0], Predictor.from_checkpoint(start).class_image(rgb))
+    np.testing.assert_array_equal(ends[1.0], Predictor.from_checkpoint(run / "best.pt").class_image(rgb))
+
+    no_from = ["train", "--data", str(data), "--out", str(tmp_path / "r2"), "--export", str(tmp_path / "y.pt")]
+    result = CliRunner().invoke(app, [*no_from, "--blend", "0.5"])
+    assert isinstance(result.exception, InputError) and "needs --export and --from" in str(result.exception)
+    result = CliRunner().invoke(app, [*args, "--resume", "--blend", "0.5"])  # no --export
+    assert isinstance(result.exception, InputError) and "needs --export and --from" in str(result.exception)
+    state = load_checkpoint(start)
+    state["model"] = {k: v[:1] if k.startswith("semantic.") else v for k, v in state["model"].items()}
+    save_checkpoint(tmp_path / "other.pt", state)
+    with pytest.raises(InputError, match=r"other\.pt, .*best\.pt: weight semantic\.\S+ differs"):
+        blend_weights(tmp_path / "other.pt", run / "best.pt", 0.5, tmp_path / "z.pt")
+    assert not (tmp_path / "z.pt").exists()

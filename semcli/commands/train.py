@@ -112,6 +112,13 @@ STOP_AFTER = typer.Option(
     help="Stop after this epoch while the schedule still runs to --epochs (split a run, or replay a recorded one).",
 )
 EXPORT = typer.Option(None, "--export", help="After training, write best.pt's weights (no optimizer state) here.")
+BLEND = typer.Option(
+    None,
+    "--blend",
+    min=0.0,
+    max=1.0,
+    help="With --export and --from: export (1 - B) x --from's weights + B x best.pt's (WiSE-FT; 1: best.pt's alone).",
+)
 DRY_RUN = typer.Option(
     False, "--dry-run", help="Print parameter count, FLOPs and the data-set check (every image decoded), then stop."
 )
@@ -125,10 +132,19 @@ def _split(text: str | None) -> list[str]:
     return [s.strip() for s in (text or "").split(",") if s.strip()]
 
 
-def _run(values: dict, *, resume: bool, dry_run: bool, export: Path | None, stop_after: int | None) -> None:
-    """Validate the options into a TrainConfig and train (or only report the model's size)."""
+def _run(
+    values: dict,
+    *,
+    resume: bool,
+    dry_run: bool,
+    export: Path | None,
+    stop_after: int | None,
+    blend: float | None = None,
+) -> None:
+    """Validate the options into a TrainConfig and train (or only report the model's size), then export best.pt's
+    weights, blended with --from's when asked."""
     # torch loads here, not at import, so `semcli --help` and the other commands start fast.
-    from semcli.segmentation.checkpoint import export_weights
+    from semcli.segmentation.checkpoint import blend_weights, export_weights
     from semcli.segmentation.complexity import count_macs, count_parameters
     from semcli.segmentation.evaluation import wide_console
     from semcli.segmentation.trainer import TrainConfig, Trainer, leave_distributed
@@ -146,6 +162,8 @@ def _run(values: dict, *, resume: bool, dry_run: bool, export: Path | None, stop
     for root in config.extra_data:
         if not root.is_dir():
             raise InputError(f"--add-data {root}: not a folder")
+    if blend is not None and (export is None or config.init_from is None):
+        raise InputError("--blend mixes best.pt with the weights it was trained from: it needs --export and --from")
     try:
         trainer = Trainer(config, resume=resume, console=console)
         size = trainer.model_cfg.input_size
@@ -165,8 +183,13 @@ def _run(values: dict, *, resume: bool, dry_run: bool, export: Path | None, stop
     finally:
         leave_distributed()
     if export is not None:
-        slim = export_weights(config.out / "best.pt", export)
-        console.print(f"exported epoch {slim['epoch']} weights to {export} ({export.stat().st_size / 1e6:.1f} MB)")
+        best, start = config.out / "best.pt", config.init_from
+        if blend is None or start is None:
+            slim, mixed = export_weights(best, export), ""
+        else:
+            slim, mixed = blend_weights(start, best, blend, export), f", blended {1 - blend:g} : {blend:g} with {start}"
+        size = export.stat().st_size / 1e6
+        console.print(f"exported epoch {slim['epoch']} weights{mixed} to {export} ({size:.1f} MB)")
 
 
 def train_command(
@@ -204,16 +227,17 @@ def train_command(
     resume: bool = RESUME,
     stop_after: int = STOP_AFTER,
     export: Path = EXPORT,
+    blend: float = BLEND,
     dry_run: bool = DRY_RUN,
 ) -> None:
     """Train the YOLACT segmenter on a COCO-format data set (e.g. COCO 2017 pretraining, or the synthetic set)."""
     values = dict(locals())
-    for key in ("resume", "dry_run", "export", "model_config", "stop_after"):
+    for key in ("resume", "dry_run", "export", "model_config", "stop_after", "blend"):
         values.pop(key)
     values.update(model_name=model_config, classes=_split(classes) or None, lr_steps=[int(s) for s in _split(lr_steps)])
     values["paint_classes"] = None if paint_classes is None else _split(paint_classes)
     values["extra_data"] = values.pop("add_data") or None
-    _run(values, resume=resume, dry_run=dry_run, export=export, stop_after=stop_after)
+    _run(values, resume=resume, dry_run=dry_run, export=export, stop_after=stop_after, blend=blend)
 
 
 def finetune_command(

@@ -74,3 +74,33 @@ def export_weights(src: Path, dst: Path) -> dict[str, Any]:
     slim.update(epoch=state.get("epoch"), train_config=state.get("train_config"), record=history[-1])
     save_checkpoint(dst, slim)
     return slim
+
+
+def blend_weights(start: Path, tuned: Path, alpha: float, dst: Path) -> dict[str, Any]:
+    """Write the weights (1 - alpha) * start + alpha * tuned with tuned's config, classes and epoch to dst
+    atomically; returns it. WiSE-FT: a fine-tuned model blended with the weights it was fine-tuned from keeps most
+    of its in-domain gain and more of the start's behaviour off the domain. The record names the two (a validation
+    record of tuned would not describe the blend); InputError naming the files when their weights differ in shape."""
+    if not 0.0 <= alpha <= 1.0:
+        raise InputError(f"blend {alpha}: the tuned model's weight must be in [0, 1]")
+    a, b = load_checkpoint(start), load_checkpoint(tuned)
+    if a["model_config"] != b["model_config"] or a["classes"] != b["classes"]:
+        raise InputError(f"{start}, {tuned}: different model configs or classes; only a model and its start blend")
+    differ = [k for k in sorted(set(a["model"]) | set(b["model"])) if _shape(a, k) != _shape(b, k)]
+    if differ:
+        raise InputError(f"{start}, {tuned}: weight {differ[0]} differs; only a model and its start blend")
+    mixed = {
+        k: (1.0 - alpha) * a["model"][k] + alpha * v if v.is_floating_point() else v for k, v in b["model"].items()
+    }
+    slim = {"model": mixed, "model_config": b["model_config"], "classes": b["classes"], "epoch": b.get("epoch")}
+    slim.update(
+        train_config=b.get("train_config"), record={"blend": {"start": str(start), "tuned": str(tuned), "alpha": alpha}}
+    )
+    save_checkpoint(dst, slim)
+    return slim
+
+
+def _shape(state: dict[str, Any], key: str) -> tuple[int, ...] | None:
+    """The shape of a checkpoint's weight (None where it has none of that name)."""
+    value = state["model"].get(key)
+    return None if value is None else tuple(value.shape)
