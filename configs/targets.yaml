@@ -44,28 +44,29 @@ noisy_session:                    # mapped with --set fusion.registration=true (
 # The shipped segmenter (issue 8), checked by tests/test_segmenter_regression.py. Issue 8's targets met (README,
 # "Segmentation"; the depth-aware head since the thirteenth session, on a 16-epoch schedule since the fourteenth,
 # 128 channels wide since the fifteenth, reading the pose's gravity since the sixteenth, more scenes since the
-# twentieth):
-# `make demo` semantic cell accuracy >= 90% (95.15%), ground IoU >= 90% (94.7%) and stairs IoU >= 85% (95.7%; the
+# twentieth, its whole class-image path trained and blended with its start since the twenty-second):
+# `make demo` semantic cell accuracy >= 90% (95.22%), ground IoU >= 90% (94.8%) and stairs IoU >= 85% (95.7%; the
 # RGB head before it 94.4 / 93.9 / 90.8%, and a
 # replay of that one's training on another machine 74.8% stairs IoU: sample_data/README.md), the seed-11 session
-# >= 85% (94.7%), the test split's mask mAP >= 35% by the class image's regions as instances (44.7%, since the
-# nineteenth session; the prototype masks 8.5%). Not met: person/door >= 50% (23.1 / 0%; with the recorded labels
-# the map's person IoU is 40.9%: the bar is beyond the fusion, not only the segmenter); the test split's mask AP50
-# >= 65% (regions 60.4%, prototype masks 17.1%), per-pixel semantic accuracy >= 92% (91.5% upsampled guided by depth
-# as build-map does; sample_data/README.md records where the training runs stand). The
+# >= 85% (94.8%), the test split's mask mAP >= 35% by the class image's regions as instances (45.5%, since the
+# nineteenth session; the prototype masks 8.5%), its per-pixel semantic accuracy >= 92% (92.07% upsampled guided by
+# depth as build-map does, since the twenty-second session: too thin a margin for a bar, and the 150-image split is
+# too slow to render for CI). Not met: person/door >= 50% (22.3 / 0%; with the recorded labels the map's person IoU
+# is 40.9%: the bar is beyond the fusion, not only the segmenter); the test split's mask AP50 >= 65% (regions 60.7%,
+# prototype masks 17.2%; sample_data/README.md records where the training runs stand). The
 # bars below are not the measured figures minus a margin: each says what a map user relies on, against references
 # that do not come from the model:
 # - unseen_scenes: `semcli synth --dataset D --seed 7 --split 0,0,60` (wide domain, scenes never in training,
 #   which used seed 2), `semcli eval --model sample_data/segmenter.pt --data D --split test`. Labelling every
 #   pixel ground scores pixel accuracy 0.485 and ground IoU 0.485 there (README, "Segmentation", gives the
-#   command): the bars ask a clear margin over that (pixel accuracy 0.65; measured 0.945, the RGB head 0.807).
+#   command): the bars ask a clear margin over that (pixel accuracy 0.65; measured 0.948, the RGB head 0.807).
 #   Mask/box mAP bars only say "detects instances at all" (an untrained model scores 0); stairs IoU >= 0.2 says
 #   "labels a good part of the stairs" (a floor finder, as every model before the fifth session's, scores 0).
 #   Region AP50 (the class image's regions as instances, class_regions.py) >= 0.5 for ground, stairs and people:
 #   COCO's match criterion, so the floor, the staircase and a person are found as instances more often than not at
-#   good precision (measured 88.9 / 76.7 / 56.7%; the prototype masks' AP50 61.0 / 14.5 / 8.5%; people since the
+#   good precision (measured 88.9 / 76.8 / 54.9%; the prototype masks' AP50 61.2 / 14.9 / 8.2%; people since the
 #   twentieth session, the head before it 53.2%); their mask mAP >= 0.35, issue 8's mask mAP
-#   target, held on this set (measured 47.3%; the wide test split 44.7%).
+#   target, held on this set (measured 47.3%; the wide test split 45.5%).
 # - demo_map: `semcli build-map` on the sample session (make demo), scored against its ground-truth class grid.
 #   Cell accuracy >= 0.855 is what labelling every cell ground scores (command in README: the floor dominates the
 #   scene), so below it the class layer tells a robot less than "everything is floor"; stairs IoU >= 0.5 is COCO's
@@ -100,7 +101,8 @@ segmenter:
     region_ap50: {ground: 0.5, stairs: 0.5, person: 0.5}
     region_map: 0.35
   real_bag:  # the README's bag command; a wall corner, every cell should be obstacle: a wall mapped as stairs would
-    # send a robot up it. Measured 8.8% stairs, 78.0% obstacle; the heads without gravity 17-19% / 68-73%.
+    # send a robot up it. Measured 10.5% stairs, 76.4% obstacle (the sixteenth session's head 8.8 / 78.0%); the heads
+    # without gravity 17-19% / 68-73%, the twenty-second session's run before its blend 20.6 / 68.2%.
     stairs_share_max: 0.15
     obstacle_share_min: 0.7
   demo_map:

@@ -111,3 +111,30 @@ fi
 from pathlib import Path
 from semcli.segmentation.checkpoint import export_weights
 print('exported epoch', export_weights(Path('$MORE/best.pt'), Path('$MORE/export.pt'))['epoch'], 'to $MORE/export.pt')"
+# Twenty-second session: 3,200 images of new wide-domain scenes (seeds 41 and 43) joined, and the class image's whole
+# path (--trainable dense: backbone, FPN and head by the semantic loss, the instance branch kept) trained from that
+# head on the mirrored images (--mirror) for a 4-epoch cosine. Its best validation epoch (4) blended half and half
+# with the weights it started from (WiSE-FT; validation 94.67% against the tuned weights' 94.64%, and the real bag's
+# wall corner 10.5% stairs against 20.6%) is the shipped model:
+#   cp runs/semantic_dense_more/blend.pt sample_data/segmenter.pt
+for seed in 41 43; do
+  if ! rendered "runs/wide1600s$seed" train; then
+    "$SEMCLI" synth --dataset "runs/wide1600s$seed" --seed "$seed" --split 1600,0,0
+  fi
+done
+DENSE=runs/semantic_dense_more DENSE_EPOCHS=4
+if [ "$(RUN=$DENSE done_epochs)" -lt "$DENSE_EPOCHS" ]; then
+  if [ ! -f "$DENSE/last.pt" ]; then
+    "$SEMCLI" train --data runs/wide3500 --add-data runs/basic1000 --add-data runs/basic800b --add-data runs/wide1600 \
+      --add-data runs/wide1600s41 --add-data runs/wide1600s43 --out "$DENSE" --no-augment --mirror \
+      --from "$MORE/export.pt" --paint-classes "" --trainable dense --epochs "$DENSE_EPOCHS" --batch-size 16 \
+      --optimizer adamw --lr 0.0003 --warmup-iters 50 --threads 2
+  else
+    "$SEMCLI" train --data runs/wide3500 --out "$DENSE" --resume
+  fi
+fi
+"$PY" -c "
+from pathlib import Path
+from semcli.segmentation.checkpoint import blend_weights
+blend = blend_weights(Path('$MORE/export.pt'), Path('$DENSE/best.pt'), 0.5, Path('$DENSE/blend.pt'))
+print('blended epoch', blend['epoch'], 'half and half with $MORE/export.pt to $DENSE/blend.pt')"
