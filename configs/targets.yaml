@@ -101,7 +101,7 @@ segmenter:
     region_ap50: {ground: 0.5, stairs: 0.5, person: 0.5}
     region_map: 0.35
   real_bag:  # the README's bag command; a wall corner, every cell should be obstacle: a wall mapped as stairs would
-    # send a robot up it. Measured 10.5% stairs, 76.4% obstacle (the sixteenth session's head 8.8 / 78.0%); the heads
+    # send a robot up it. Measured 10.5% stairs, 76.4% obstacle (the twentieth session's head 7.4 / 79.0%); the heads
     # without gravity 17-19% / 68-73%, the twenty-second session's run before its blend 20.6 / 68.2%.
     stairs_share_max: 0.15
     obstacle_share_min: 0.7

@@ -91,9 +91,8 @@ from pathlib import Path
 from semcli.segmentation.checkpoint import export_weights
 print('exported epoch', export_weights(Path('$GRAV/best.pt'), Path('$GRAV/export.pt'))['epoch'], 'to $GRAV/export.pt')"
 # Twentieth session: 1,600 images of new wide-domain scenes (seed 31) joined to the training set and that head
-# trained on for a 4-epoch cosine (validation 94.31 against 93.52%, depth-guided). Its best validation epoch is the
-# shipped model:
-#   cp runs/semantic_more/export.pt sample_data/segmenter.pt
+# trained on for a 4-epoch cosine (validation 94.31 against 93.52%, depth-guided). Its best validation epoch was the
+# shipped model until the twenty-second session (below) and is that session's start.
 if ! rendered runs/wide1600 train; then
   "$SEMCLI" synth --dataset runs/wide1600 --seed 31 --split 1600,0,0
 fi

@@ -410,7 +410,7 @@ def test_a_predictor_that_paints_no_mask_runs_no_instance_branch_and_makes_the_s
         assert asked == [False]
 
 
-def test_train_export_blends_the_tuned_weights_with_the_start(joint: Path, tmp_path: Path) -> None:
+def test_train_export_blends_the_tuned_weights_with_the_start(joint: Path, tiny_yaml: Path, tmp_path: Path) -> None:
     """`semcli train --from S --export X --blend B`: X holds (1 - B) S + B best.pt, weight by weight (float64
     arithmetic here), with best.pt's config; the blend's ends predict as S and best.pt do; bad uses are one-line
     errors naming what is wrong."""
@@ -419,14 +419,26 @@ def test_train_export_blends_the_tuned_weights_with_the_start(joint: Path, tmp_p
     write_split(data, "val", 2, seed=9)
     start, run = joint / "run" / "best.pt", tmp_path / "run"
     args = ["train", "--data", str(data), "--out", str(run), "--from", str(start), "--trainable", "dense"]
-    args += ["--no-augment", "--epochs", "1", "--max-iters", "3", "--batch-size", "4", "--lr", "0.005"]
+    args += [
+        "--no-augment",
+        "--epochs",
+        "1",
+        "--max-iters",
+        "3",
+        "--batch-size",
+        "4",
+        "--lr",
+        "0.005",
+        "--warmup-iters",
+        "1",
+    ]
     result = CliRunner().invoke(app, [*args, "--export", str(tmp_path / "x.pt"), "--blend", "0.25"])
     assert result.exit_code == 0, result.output
     a, b = load_checkpoint(start)["model"], load_checkpoint(run / "best.pt")["model"]
     blend = load_checkpoint(tmp_path / "x.pt")
     assert blend["record"]["blend"] == {"start": str(start), "tuned": str(run / "best.pt"), "alpha": 0.25}
-    moved = [k for k in b if b[k].is_floating_point() and not torch.equal(a[k], b[k])]
-    assert moved  # the run learnt, so the blend is neither end
+    learnt = [k for k in b if k.startswith("semantic.") and (b[k] - a[k]).abs().max() > 1e-4]
+    assert learnt  # trained weights moved far beyond the tolerance below, so the blend is neither end
     for key, tuned in b.items():
         if tuned.is_floating_point():
             expected = 0.75 * a[key].double() + 0.25 * tuned.double()
@@ -434,20 +446,26 @@ def test_train_export_blends_the_tuned_weights_with_the_start(joint: Path, tmp_p
         else:
             assert torch.equal(blend["model"][key], tuned), key
 
-    rgb = np.random.default_rng(0).integers(0, 255, (48, 64, 3), np.uint8)
-    ends = {}
-    for alpha in (0.0, 1.0):
+    for alpha, end in ((0.0, a), (1.0, b)):  # the ends are the two models' weights, bit for bit (counters: b's)
         result = CliRunner().invoke(
             app, [*args, "--resume", "--export", str(tmp_path / f"{alpha}.pt"), "--blend", str(alpha)]
         )
         assert result.exit_code == 0, result.output
-        ends[alpha] = Predictor.from_checkpoint(tmp_path / f"{alpha}.pt").class_image(rgb)
-    np.testing.assert_array_equal(ends[0.0], Predictor.from_checkpoint(start).class_image(rgb))
-    np.testing.assert_array_equal(ends[1.0], Predictor.from_checkpoint(run / "best.pt").class_image(rgb))
+        got = load_checkpoint(tmp_path / f"{alpha}.pt")["model"]
+        assert all(torch.equal(got[key], end[key]) for key in end if end[key].is_floating_point()), alpha
+    rgb = np.random.default_rng(0).integers(0, 255, (48, 64, 3), np.uint8)
+    assert Predictor.from_checkpoint(tmp_path / "x.pt").class_image(rgb).shape == (48, 64)
 
     no_from = ["train", "--data", str(data), "--out", str(tmp_path / "r2"), "--export", str(tmp_path / "y.pt")]
-    result = CliRunner().invoke(app, [*no_from, "--blend", "0.5"])
+    result = CliRunner().invoke(app, [*no_from, "--model-config", str(tiny_yaml), "--blend", "0.5"])
     assert isinstance(result.exception, InputError) and "needs --export and --from" in str(result.exception)
+    assert not (tmp_path / "r2" / "last.pt").exists()  # refused before any training
+    other_head = [*args[:4], str(tmp_path / "r3"), *args[5:], "--semantic-channels", "8"]
+    other_head += ["--export", str(tmp_path / "y.pt")]
+    result = CliRunner().invoke(app, [*other_head, "--blend", "0.5"])
+    assert isinstance(result.exception, InputError), result.output
+    assert "--blend" in str(result.exception) and "different model configs" in str(result.exception)
+    assert not (tmp_path / "r3" / "last.pt").exists()
     result = CliRunner().invoke(app, [*args, "--resume", "--blend", "0.5"])  # no --export
     assert isinstance(result.exception, InputError) and "needs --export and --from" in str(result.exception)
     state = load_checkpoint(start)

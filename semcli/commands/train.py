@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 from pydantic import ValidationError
 
 from semcli.errors import InputError
 from semcli.segmentation.config import SemanticHeadConfig
+
+if TYPE_CHECKING:
+    from semcli.segmentation.trainer import Trainer
 
 DATA = typer.Option(..., "--data", help="COCO-format data set: annotations/instances_{split}[2017].json + images.")
 ADD_DATA = typer.Option(
@@ -162,8 +166,6 @@ def _run(
     for root in config.extra_data:
         if not root.is_dir():
             raise InputError(f"--add-data {root}: not a folder")
-    if blend is not None and (export is None or config.init_from is None):
-        raise InputError("--blend mixes best.pt with the weights it was trained from: it needs --export and --from")
     try:
         trainer = Trainer(config, resume=resume, console=console)
         size = trainer.model_cfg.input_size
@@ -178,18 +180,34 @@ def _run(
         if dry_run:
             trainer.check_data(decode=True)
             return
+        start = trainer.config.init_from  # with --resume, the run's own start
+        if blend is not None:
+            _check_blend(trainer, start, export)
         trainer.fit(stop_after=stop_after)
         console.print(f"checkpoints: {config.out / 'best.pt'} (best on validation), {config.out / 'last.pt'}")
     finally:
         leave_distributed()
     if export is not None:
-        best, start = config.out / "best.pt", config.init_from
+        best = config.out / "best.pt"
         if blend is None or start is None:
             slim, mixed = export_weights(best, export), ""
         else:
             slim, mixed = blend_weights(start, best, blend, export), f", blended {1 - blend:g} : {blend:g} with {start}"
-        size = export.stat().st_size / 1e6
-        console.print(f"exported epoch {slim['epoch']} weights{mixed} to {export} ({size:.1f} MB)")
+        megabytes = export.stat().st_size / 1e6
+        console.print(f"exported epoch {slim['epoch']} weights{mixed} to {export} ({megabytes:.1f} MB)")
+
+
+def _check_blend(trainer: Trainer, start: Path | None, export: Path | None) -> None:
+    """InputError before any training when --blend cannot blend: no --export, no start, or a start whose weights
+    are not the trained model's (another config, classes or shapes)."""
+    from semcli.segmentation.checkpoint import blend_mismatch, load_checkpoint
+
+    if export is None or start is None:
+        raise InputError("--blend mixes best.pt with the weights it was trained from: it needs --export and --from")
+    model = {"model": trainer.model.state_dict(), "classes": trainer.classes}
+    model["model_config"] = trainer.model_cfg.model_dump(mode="json")
+    if problem := blend_mismatch(load_checkpoint(start), model):
+        raise InputError(f"--blend: {start} and the model trained here: {problem}; only a model and its start blend")
 
 
 def train_command(

@@ -77,20 +77,19 @@ def export_weights(src: Path, dst: Path) -> dict[str, Any]:
 
 
 def blend_weights(start: Path, tuned: Path, alpha: float, dst: Path) -> dict[str, Any]:
-    """Write the weights (1 - alpha) * start + alpha * tuned with tuned's config, classes and epoch to dst
-    atomically; returns it. WiSE-FT: a fine-tuned model blended with the weights it was fine-tuned from keeps most
-    of its in-domain gain and more of the start's behaviour off the domain. The record names the two (a validation
-    record of tuned would not describe the blend); InputError naming the files when their weights differ in shape."""
+    """Write the weights (1 - alpha) * start + alpha * tuned (in float64, stored in tuned's dtypes; BatchNorm's
+    running statistics blend alike) with tuned's config, classes and epoch to dst atomically; returns it. WiSE-FT: a
+    fine-tuned model blended with the weights it was fine-tuned from keeps most of its in-domain gain and more of the
+    start's behaviour off the domain. The record names the two (a validation record of tuned would not describe the
+    blend); InputError naming the files when they do not blend (blend_mismatch)."""
     if not 0.0 <= alpha <= 1.0:
         raise InputError(f"blend {alpha}: the tuned model's weight must be in [0, 1]")
     a, b = load_checkpoint(start), load_checkpoint(tuned)
-    if a["model_config"] != b["model_config"] or a["classes"] != b["classes"]:
-        raise InputError(f"{start}, {tuned}: different model configs or classes; only a model and its start blend")
-    differ = [k for k in sorted(set(a["model"]) | set(b["model"])) if _shape(a, k) != _shape(b, k)]
-    if differ:
-        raise InputError(f"{start}, {tuned}: weight {differ[0]} differs; only a model and its start blend")
+    if problem := blend_mismatch(a, b):
+        raise InputError(f"{start}, {tuned}: {problem}; only a model and the weights it was trained from blend")
     mixed = {
-        k: (1.0 - alpha) * a["model"][k] + alpha * v if v.is_floating_point() else v for k, v in b["model"].items()
+        k: ((1.0 - alpha) * a["model"][k].double() + alpha * v.double()).to(v.dtype) if v.is_floating_point() else v
+        for k, v in b["model"].items()
     }
     slim = {"model": mixed, "model_config": b["model_config"], "classes": b["classes"], "epoch": b.get("epoch")}
     slim.update(
@@ -100,7 +99,17 @@ def blend_weights(start: Path, tuned: Path, alpha: float, dst: Path) -> dict[str
     return slim
 
 
-def _shape(state: dict[str, Any], key: str) -> tuple[int, ...] | None:
-    """The shape of a checkpoint's weight (None where it has none of that name)."""
-    value = state["model"].get(key)
-    return None if value is None else tuple(value.shape)
+def blend_mismatch(start: dict[str, Any], tuned: dict[str, Any]) -> str | None:
+    """Why two checkpoint states cannot blend (model config, classes, or a weight's presence, shape or dtype);
+    None when they can."""
+    if start["model_config"] != tuned["model_config"]:
+        return "different model configs"
+    if start["classes"] != tuned["classes"]:
+        return "different classes"
+    for key in sorted(set(start["model"]) | set(tuned["model"])):
+        a, b = start["model"].get(key), tuned["model"].get(key)
+        if a is None or b is None:
+            return f"weight {key} is missing from the {'start' if a is None else 'tuned model'}"
+        if a.shape != b.shape or a.dtype != b.dtype:
+            return f"weight {key} differs ({tuple(a.shape)} {a.dtype} against {tuple(b.shape)} {b.dtype})"
+    return None
