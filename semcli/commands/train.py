@@ -204,9 +204,7 @@ def _check_blend(trainer: Trainer, start: Path | None, export: Path | None) -> N
 
     if export is None or start is None:
         raise InputError("--blend mixes best.pt with the weights it was trained from: it needs --export and --from")
-    model = {"model": trainer.model.state_dict(), "classes": trainer.classes}
-    model["model_config"] = trainer.model_cfg.model_dump(mode="json")
-    if problem := blend_mismatch(load_checkpoint(start), model):
+    if problem := blend_mismatch(load_checkpoint(start), trainer.state()):
         raise InputError(f"--blend: {start} and the model trained here: {problem}; only a model and its start blend")
 
 

@@ -69,10 +69,15 @@ def export_weights(src: Path, dst: Path) -> dict[str, Any]:
     """Write the inference part of a training checkpoint (weights, model config, classes, the epoch and its
     validation record; no optimizer state) to dst atomically; returns it."""
     state = load_checkpoint(src)
-    history = state.get("history") or [{}]
-    slim = {k: state[k] for k in REQUIRED_KEYS}
-    slim.update(epoch=state.get("epoch"), train_config=state.get("train_config"), record=history[-1])
+    slim = _inference_part(state, (state.get("history") or [{}])[-1])
     save_checkpoint(dst, slim)
+    return slim
+
+
+def _inference_part(state: dict[str, Any], record: dict[str, Any]) -> dict[str, Any]:
+    """A checkpoint's weights, model config, classes, epoch and training config, with ``record`` beside them."""
+    slim = {k: state[k] for k in REQUIRED_KEYS}
+    slim.update(epoch=state.get("epoch"), train_config=state.get("train_config"), record=record)
     return slim
 
 
@@ -87,14 +92,11 @@ def blend_weights(start: Path, tuned: Path, alpha: float, dst: Path) -> dict[str
     a, b = load_checkpoint(start), load_checkpoint(tuned)
     if problem := blend_mismatch(a, b):
         raise InputError(f"{start}, {tuned}: {problem}; only a model and the weights it was trained from blend")
-    mixed = {
+    slim = _inference_part(b, {"blend": {"start": str(start), "tuned": str(tuned), "alpha": alpha}})
+    slim["model"] = {
         k: ((1.0 - alpha) * a["model"][k].double() + alpha * v.double()).to(v.dtype) if v.is_floating_point() else v
         for k, v in b["model"].items()
     }
-    slim = {"model": mixed, "model_config": b["model_config"], "classes": b["classes"], "epoch": b.get("epoch")}
-    slim.update(
-        train_config=b.get("train_config"), record={"blend": {"start": str(start), "tuned": str(tuned), "alpha": alpha}}
-    )
     save_checkpoint(dst, slim)
     return slim
 
