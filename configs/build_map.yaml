@@ -54,9 +54,11 @@ fusion:                     # semcli/pipeline/fusion.py documents the model
   visibility_rays: 1000     # rays per frame traced to clear cells they see through (0 = off)
   visibility_margin: 0.05   # m a ray must pass below a cell (beyond gate·σh) to see through it
   dynamic_classes: [person] # classes that move: class evidence only, no height (the terrain shows what they hid)
+  dynamic_top_margin: 0.1   # m: where a dynamic class has a cell's top point, ground/stairs this far below don't vote
   class_dominance: 0.8      # a cell's class is the dominant one above this share of its evidence, else obstacle
   merge_walkable: true      # no class dominates but ground + stairs do: the larger of the two, not obstacle
   class_decay: 0.9          # decay of a cell's class evidence per observed frame, so a person who walked away fades
+  dynamic_decay: 0.7        # decay of a dynamic class's evidence per frame that sees its cell without it (the trail)
 
 colors:                     # #rrggbb per map class
   ground: "#9e9e9e"

@@ -181,6 +181,10 @@ class FusionConfig(Strict):
     """Classes of things that move (fusion.py): their points add class evidence but no height, variance, count or
     registration support, so where a person stood the terrain has a hole (inpainted where small and enclosed), not a
     bump (noisy test sessions, seeds 0-4: floor RMSE 6.9 -> 3.7 mm; [] fuses their heights like any other)."""
+    dynamic_top_margin: NonNegative | None = 0.1
+    """Where a dynamic class's point is the highest in a cell in a frame, the walkable classes whose points there all
+    lie more than this (m) below it cast no votes in that frame (fusion.py, Semantics): the cell is the person's, not
+    the floor's seen under an arm or between the legs. None: every point votes by its share."""
     class_dominance: Annotated[float, Field(gt=0, le=1)] = 0.8
     """Share of the evidence a class must exceed to be the cell's class (else obstacle)."""
     merge_walkable: bool = True
@@ -189,6 +193,9 @@ class FusionConfig(Strict):
     way (false = the paper's rule as written)."""
     class_decay: Annotated[float, Field(gt=0, le=1)] = 0.9
     """Factor on a cell's class evidence per frame in which the cell is observed (1 = plain counts)."""
+    dynamic_decay: Annotated[float, Field(gt=0, le=1)] = 0.7
+    """Factor on a dynamic class's evidence per frame in which the cell is observed without it (class_decay where it
+    is seen): who walked on is gone from where the floor is seen again, so their trail fades in a few frames."""
 
     @field_validator("dynamic_classes")
     @classmethod

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from semcli.classes import NUM_CLASSES, SemanticClass
+from semcli.classes import NUM_CLASSES, TRAVERSABLE, SemanticClass
 from semcli.config import FusionConfig
 from semcli.frame import Frame, FrameGroundTruth
 from semcli.geometry import CameraIntrinsics, RigidTransform
@@ -265,7 +265,8 @@ def numpy_fuse(
     one rank of points per cell at a time (vectorised over the cells) from the points of classes not in
     ``dynamic_classes``, the frame is registered against the map (``pose``: sensor xyz, its plane covariance and
     the map's offset information, which is updated), then one update per cell (its class votes from all points,
-    its height only from the clusters)."""
+    but those of the classes under a dynamic class's top point by more than ``dynamic_top_margin``; its height
+    only from the clusters)."""
     x, y, h, var, labels = meas
     height, variance, count, evidence = layers
     rows, cols = height.shape
@@ -328,9 +329,19 @@ def numpy_fuse(
     meas_h = meas_h - design @ plane
     meas_v = inv_w + np.einsum("ni,ij,nj->n", design, plane_cov, design)
     npts = np.bincount(inverse)
+    static_class = ~np.isin(np.arange(NUM_CLASSES), [SemanticClass[name.upper()] for name in params.dynamic_classes])
     votes = np.bincount(inverse * NUM_CLASSES + lab, minlength=len(cells) * NUM_CLASSES).reshape(-1, NUM_CLASSES)
+    if params.dynamic_top_margin is not None:  # under a dynamic class's top point, what lies lower does not vote
+        tops = np.full((len(cells), NUM_CLASSES), -np.inf)
+        np.maximum.at(tops, (inverse, lab), hh)
+        top_class = tops.argmax(axis=1)
+        below = tops < tops.max(axis=1, keepdims=True) - params.dynamic_top_margin
+        walkable = np.isin(np.arange(NUM_CLASSES), list(TRAVERSABLE))
+        votes[~static_class[top_class, None] & below & walkable] = 0
+        npts = votes.sum(axis=1)
     hf, vf, cf, ef = height.reshape(-1), variance.reshape(-1), count.reshape(-1), evidence.reshape(-1, NUM_CLASSES)
-    ef[cells] = params.class_decay * ef[cells] + votes / npts[:, None]
+    decay = np.where(~static_class & (votes == 0), params.dynamic_decay, params.class_decay)
+    ef[cells] = decay * ef[cells] + votes / npts[:, None]
     has = used > 0  # the height update: cells with a measurement (not only dynamic points)
     cells, meas_h, meas_v, used = cells[has], meas_h[has], meas_v[has], used[has]
     max_var = np.float32(params.max_variance)  # the layer holds the float32 max

@@ -50,11 +50,15 @@ def _run(
     max_frames: int | None = None,
     dynamic: tuple[str, ...] = (),
     on_frame: Callable[[Frame, RigidTransform, HeightMeasurements], None] | None = None,
+    person_rules: bool = True,
 ) -> RunResult:
     """Map with recorded labels, no Mahalanobis gate, one height cluster per cell, no visibility clean-up and no
     dynamic classes (so every point that reaches a cell adds to its count) and no mixed-pixel filter (so the pixels
-    dropped for their depth are exactly those outside the depth range)."""
+    dropped for their depth are exactly those outside the depth range); ``person_rules`` False: the dynamic classes
+    vote by their shares and decay like the others (no dynamic_top_margin, dynamic_decay = class_decay)."""
     fusion = {"mahalanobis_threshold": float("inf"), "cluster_gate": float("inf"), "visibility_rays": 0}
+    if not person_rules:
+        fusion |= {"dynamic_top_margin": None, "dynamic_decay": load_build_map_config().fusion.class_decay}
     overrides = {"map": box, "fusion": {**fusion, "dynamic_classes": list(dynamic)}, "frames": {"max": max_frames}}
     overrides["cloud"] = {"min_incidence_deg": 0.0}
     cfg = load_build_map_config(overrides=overrides)
@@ -93,7 +97,8 @@ def test_a_walk_out_of_the_box_counts_what_it_drops(walk: Path) -> None:
 
 def test_points_of_dynamic_classes_reach_cells_but_add_no_height(walk: Path) -> None:
     """With person dynamic the same points reach the big map's cells (and are fused), and its count layer holds all
-    of them but the person-labelled ones, which cast their class votes only."""
+    of them but the person-labelled ones, which cast their class votes only: without the person rules the very votes
+    of the static run, with them (the default) other votes only in cells the person's evidence reached."""
     person: list[int] = []
 
     def count_person(frame: Frame, pose: RigidTransform, meas: HeightMeasurements) -> None:
@@ -102,7 +107,10 @@ def test_points_of_dynamic_classes_reach_cells_but_add_no_height(walk: Path) -> 
     big, dynamic = _run(walk, BIG_BOX), _run(walk, BIG_BOX, dynamic=("person",), on_frame=count_person)
     assert dynamic.points == big.points == int(big.emap.count.sum()) and sum(person) > 0
     assert int(dynamic.emap.count.sum()) == big.points - sum(person)
-    np.testing.assert_allclose(dynamic.emap.class_evidence, big.emap.class_evidence)
+    plain = _run(walk, BIG_BOX, dynamic=("person",), person_rules=False)
+    np.testing.assert_allclose(plain.emap.class_evidence, big.emap.class_evidence)
+    changed = (dynamic.emap.class_evidence != big.emap.class_evidence).any(axis=2)
+    assert changed.any() and not changed[big.emap.class_evidence[..., SemanticClass.PERSON] == 0].any()
 
 
 def test_the_report_and_table_carry_the_counts(walk: Path) -> None:

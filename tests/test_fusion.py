@@ -117,6 +117,39 @@ def test_dominance_rule_through_fusion() -> None:
     assert emap.classes(0.75).tolist()[0][1] == g
 
 
+def test_a_person_above_the_floor_claims_the_cell() -> None:
+    """8 floor points and 2 of a person's arm 1.2 m above them in one cell: the person's alone vote (evidence 1.0,
+    the cell person), with dynamic_top_margin None the shares (0.8 / 0.2: obstacle under the 80% rule). A foot within
+    the margin of the floor and a person under a higher static surface (a table) do not claim, and a person's points
+    above a wall's (background) take no vote from the wall: the shares vote."""
+    g, p, b = SemanticClass.GROUND, SemanticClass.PERSON, SemanticClass.BACKGROUND
+
+    def evidence(heights: list[float], labels: list[int], margin: float | None = 0.1) -> np.ndarray:
+        emap = _one_cell()
+        params = FusionConfig(dynamic_top_margin=margin)
+        fuse(emap.tiles, _at_cell(heights, [1e-4] * len(heights), labels), params)
+        return emap.class_evidence[0, 0, [g, p, b]]
+
+    arm = ([0.0] * 8 + [1.2, 1.1], [g] * 8 + [p] * 2)
+    np.testing.assert_allclose(evidence(*arm), [0.0, 1.0, 0.0])
+    np.testing.assert_allclose(evidence(*arm, margin=None), [0.8, 0.2, 0.0])
+    np.testing.assert_allclose(evidence(*arm, margin=1.25), [0.8, 0.2, 0.0])  # the floor within the margin
+    np.testing.assert_allclose(evidence([0.0] * 8 + [0.08, 0.09], [g] * 8 + [p] * 2), [0.8, 0.2, 0.0])  # a foot
+    # the floor keeps its votes where any of its points lies within the margin of the top: 1.15 against 1.2
+    np.testing.assert_allclose(evidence([0.0] * 4 + [1.15] * 4 + [1.2] * 2, [g] * 8 + [p] * 2), [0.8, 0.2, 0.0])
+    s = SemanticClass.STAIRS  # a tread under a person's arm loses its votes like the floor
+    emap = _one_cell()
+    fuse(emap.tiles, _at_cell([0.3] * 8 + [1.2] * 2, [1e-4] * 10, [s] * 8 + [p] * 2), FusionConfig())
+    np.testing.assert_allclose(emap.class_evidence[0, 0, [s, p]], [0.0, 1.0])
+    under_table = ([0.0] * 6 + [0.5, 0.6] + [1.0] * 2, [g] * 6 + [p] * 2 + [b] * 2)
+    np.testing.assert_allclose(evidence(*under_table), [0.6, 0.2, 0.2])
+    on_a_wall = ([0.0] * 2 + [0.3, 0.6, 0.9, 1.2] + [1.6] * 4, [g] * 2 + [b] * 4 + [p] * 4)
+    np.testing.assert_allclose(evidence(*on_a_wall), [0.0, 0.5, 0.5])  # the floor's votes go, the wall's stay
+    emap = _one_cell()
+    fuse(emap.tiles, _at_cell(arm[0], [1e-4] * 10, arm[1]), FusionConfig())
+    assert emap.classes(0.8)[0, 0] == p
+
+
 def test_walkable_merge_labels_ground_stairs_mixtures_walkable_only() -> None:
     g, s, p, o = SemanticClass.GROUND, SemanticClass.STAIRS, SemanticClass.PERSON, SemanticClass.OBSTACLE
     # 60/40 ground/stairs, 30/70, 60/20/20 with a person (walkable share exactly 80 %), 50/50
@@ -143,6 +176,34 @@ def test_person_then_floor_decays_to_ground() -> None:
         seen.append(int(emap.classes(dom)[0, 0]))
     assert seen[-1] == SemanticClass.GROUND and SemanticClass.GROUND not in seen[:-1]
     assert emap.height[0, 0] == pytest.approx(0.0, abs=1e-6)  # the height followed the floor as well
+
+
+def test_a_dynamic_class_seen_gone_fades_by_dynamic_decay() -> None:
+    """Person dynamic (the default): 50 person frames, then floor frames; the person's evidence fades by
+    dynamic_decay per floor frame (the floor's own by class_decay), so the cell turns ground after the k the
+    geometric sums give: 6 frames at 0.7 (the default), 4 at 0.5, against 16 when both decay alike."""
+    g, p = SemanticClass.GROUND, SemanticClass.PERSON
+
+    def floor_frames_to_ground(params: FusionConfig) -> tuple[int, list[int]]:
+        lam, lam_d, dom = params.class_decay, params.dynamic_decay, params.class_dominance
+        person = sum(lam**j for j in range(50))  # seen in every one of its frames: class_decay
+        expected = next(
+            k for k in range(1, 200) if (s := sum(lam**j for j in range(k))) / (lam_d**k * person + s) > dom
+        )
+        emap = _one_cell()
+        for _ in range(50):
+            fuse(emap.tiles, _at_cell([1.7] * 10, [1e-4] * 10, [p] * 10), params)
+        seen = []
+        for _ in range(expected):
+            fuse(emap.tiles, _at_cell([0.0] * 10, [1e-4] * 10, [g] * 10), params)
+            seen.append(int(emap.classes(dom)[0, 0]))
+        return expected, seen
+
+    assert FusionConfig().dynamic_decay == 0.7
+    for params, k in ((FusionConfig(), 6), (FusionConfig(dynamic_decay=0.5), 4), (FusionConfig(dynamic_decay=0.9), 16)):
+        expected, seen = floor_frames_to_ground(params)
+        assert expected == k
+        assert seen[-1] == g and g not in seen[:-1]
 
 
 def _person_walks_by(params: FusionConfig) -> tuple[DenseView, np.ndarray, list[int]]:

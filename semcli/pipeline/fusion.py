@@ -90,15 +90,27 @@ them it is not (the gate decides per frame, the clamps apply per frame).
   and then adds one observation split by the class shares of the frame's points in the cell (all of them, both
   clusters and the dynamic ones; background points are obstacle evidence; grid.ElevationMap.classes applies the
   dominance rule, and with ``merge_walkable`` keeps ground/stairs mixtures walkable). With decay λ, old evidence
-  fades geometrically: a cell seen as person for ever and then as floor becomes ground after ⌈ln(1 − dominance)/ln
-  λ⌉ floor frames (16 for λ = 0.9, dominance 0.8). Cells not observed keep their evidence.
+  fades geometrically: a cell seen as a static class for ever and then as floor becomes ground after ⌈ln(1 −
+  dominance)/ln λ⌉ floor frames (16 for λ = 0.9, dominance 0.8). Cells not observed keep their evidence.
+  Two rules for the dynamic classes, which are things that stand on the terrain for a moment:
+  - Where a dynamic class's point is a cell's highest in the frame, the walkable classes (WALKABLE) whose points
+    there all lie more than ``dynamic_top_margin`` below it do not vote. The cell is the person's, not the floor's
+    seen between the legs or under an arm: the map's class is its top surface's. A foot lower than
+    the margin does not claim its cell; a wall keeps its votes, so a head that labels part of a wall person does not
+    take the wall's cells (on the real D435 bag, obstacle 74.9% of the cells, 63.5% if walls lost their votes too).
+  - A dynamic class's evidence decays by ``dynamic_decay`` instead of λ in a frame that sees the cell without it,
+    so the trail a person walked fades once the floor there is seen again: 6 floor frames at 0.7 instead of 16.
+  Over 12 synthetic sessions both raise the means of person IoU and cell accuracy (README, "People in the class
+  layer").
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from semcli.classes import SemanticClass
+from semcli.classes import NUM_CLASSES, TRAVERSABLE, SemanticClass
 from semcli.config import FusionConfig
 from semcli.pipeline.height import HeightMeasurements
 from semcli.pipeline.kernels import (
@@ -116,6 +128,8 @@ from semcli.pipeline.tiles import TiledMap
 from semcli.pipeline.workspace import Workspace
 
 _POLICIES = {"inflate": POLICY_INFLATE, "keep_higher": POLICY_KEEP_HIGHER}
+WALKABLE = np.isin(np.arange(NUM_CLASSES), list(TRAVERSABLE))
+"""(class id,) bool: the classes a dynamic class stands on, whose votes its top point takes (ground, stairs)."""
 GAUGE_SAMPLES = 512
 """Touched cells per registered frame kept for refit_map_offset (every k-th, spread over the view): its three
 parameters need no more, and each frame costs 6,236 bytes (12 per sample, sensor xy, Σ_e and the count), so the
@@ -163,10 +177,11 @@ def fuse(emap: TiledMap, meas: HeightMeasurements, params: FusionConfig, workspa
     cells = ws.array("fusion.cells", (capacity,), np.int32)
     sums = ws.array("fusion.sums", (capacity, CLUSTER_FIELDS), np.float64)
     votes = ws.array("fusion.votes", (capacity, nclass), np.int32)
+    tops = ws.array("fusion.tops", (capacity, nclass), np.float32)
     labels = np.ascontiguousarray(meas.labels, np.uint8)
     gate = params.mahalanobis_threshold
     dynamic = dynamic_lookup(params.dynamic_classes, nclass)
-    touched = accumulate_cells(flat, h, weight, labels, dynamic, params.cluster_gate, slot, cells, sums, votes)
+    touched = accumulate_cells(flat, h, weight, labels, dynamic, params.cluster_gate, slot, cells, sums, votes, tops)
     grid = np.array([ox, oy, res])
     prior = np.zeros((3, 3)) if meas.pose_covariance is None else np.asarray(meas.pose_covariance, np.float64)
     plane, plane_cov = np.zeros(3), prior.copy()
@@ -186,6 +201,11 @@ def fuse(emap: TiledMap, meas: HeightMeasurements, params: FusionConfig, workspa
         cells,
         sums,
         votes,
+        tops,
+        dynamic,
+        WALKABLE[:nclass],
+        math.inf if params.dynamic_top_margin is None else params.dynamic_top_margin,
+        params.dynamic_decay,
         *layers,
         evidence,
         params.upper_min_points,

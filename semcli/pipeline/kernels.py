@@ -380,15 +380,18 @@ def accumulate_cells(
     cells: np.ndarray,
     sums: np.ndarray,
     votes: np.ndarray,
+    tops: np.ndarray,
 ) -> int:
     """Two height clusters for each cell the points fall in (``flat``: cell per point, ``w`` = 1/σ², see
-    cell_index); returns how many cells. A point whose class is ``dynamic`` (bool per class) only votes: a cell
-    touched by such points alone has empty clusters (_frame_measurement's points = 0).
+    cell_index) and each class's points and highest point there (``votes``, ``tops``); returns how many cells. A
+    point whose class is ``dynamic`` (bool per class) only votes: a cell touched by such points alone has empty
+    clusters (_frame_measurement's points = 0).
 
     Points are taken in order: a point within the Mahalanobis ``gate`` of a cluster's inverse-variance mean joins
     it (the first cluster tried first), any other point replaces the cluster with fewer points, so the surfaces
     that hold many points of the cell survive while scattered points (riser faces, flying pixels) churn through
-    the other slot. ``sums[k]`` holds both clusters (CLUSTER_FIELDS), ``votes[k]`` all points per class.
+    the other slot. ``sums[k]`` holds both clusters (CLUSTER_FIELDS), ``votes[k]`` all points per class and
+    ``tops[k]`` the highest of them per class (−inf for a class without points).
     ``slot`` (one int32 per cell of the tile pool) must be −1 everywhere: the touched cells are numbered k in order
     of first touch (``slot[cell] = k``, ``cells[k] = cell``); update_cells resets it. Capacity ≥ the points.
     Consecutive points in one cell (neighbouring pixels) keep the cell's clusters in registers, and its votes
@@ -399,7 +402,7 @@ def accumulate_cells(
     touched = 0
     run_cell, k = -1, 0
     aw, as_, an, bw, bs, bn = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-    run_lab, run_votes, run_dynamic = 0, 0, False
+    run_lab, run_votes, run_dynamic, run_top = 0, 0, False, np.float32(-np.inf)
     n = flat.shape[0]
     for i in range(n + 1):
         cell, lab = (flat[i], labels[i]) if i < n else (-2, 0)  # -2: a sentinel that flushes the last run
@@ -409,7 +412,8 @@ def accumulate_cells(
         if cell != run_cell or lab != run_lab:
             if run_cell >= 0:
                 votes[k, run_lab] += run_votes
-            run_lab, run_votes, run_dynamic = lab, 0, dynamic[lab]
+                tops[k, run_lab] = max(tops[k, run_lab], run_top)
+            run_lab, run_votes, run_dynamic, run_top = lab, 0, dynamic[lab], np.float32(-np.inf)
         if cell != run_cell:
             if run_cell >= 0:
                 sums[k, 0], sums[k, 1], sums[k, 2] = aw, as_, an
@@ -425,11 +429,13 @@ def accumulate_cells(
                 aw, as_, an, bw, bs, bn = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
                 for j in range(nclass):
                     votes[k, j] = 0
+                    tops[k, j] = -np.inf
             else:
                 aw, as_, an = sums[k, 0], sums[k, 1], sums[k, 2]
                 bw, bs, bn = sums[k, 3], sums[k, 4], sums[k, 5]
             run_cell = cell
         run_votes += 1
+        run_top = max(run_top, h[i])
         if run_dynamic:
             continue
         wi, hi = float(w[i]), float(h[i])
@@ -748,6 +754,11 @@ def update_cells(
     cells: np.ndarray,
     sums: np.ndarray,
     votes: np.ndarray,
+    tops: np.ndarray,
+    dynamic: np.ndarray,
+    walkable: np.ndarray,
+    dynamic_top_margin: float,
+    dynamic_decay: float,
     height: np.ndarray,
     variance: np.ndarray,
     count: np.ndarray,
@@ -773,7 +784,10 @@ def update_cells(
     votes); a cell that got only dynamic points gets its votes and no height update. The frame's
     measurement of a cell (_frame_measurement) less the frame's offset ``plane`` at the cell is p̃, with σ² = 1/W +
     the variance of the offset (``plane_cov``) there; (dx, dy) of a cell is its centre less the ``sensor`` xy
-    (``grid``: origin x, origin y, resolution). The layers come flattened (cell = slot·tile² + local, tile_cell)."""
+    (``grid``: origin x, origin y, resolution). The layers come flattened (cell = slot·tile² + local, tile_cell).
+    The class votes are _top_votes': where a ``dynamic`` class holds a cell's highest point, the ``walkable`` classes
+    whose points all lie more than ``dynamic_top_margin`` below it do not vote; a dynamic class's evidence decays by
+    ``dynamic_decay`` instead of ``class_decay`` in a frame that sees the cell without it."""
     nclass = evidence.shape[1]
     points = 0
     x0, y0, res = sensor[0] - grid[0], sensor[1] - grid[1], grid[2]
@@ -789,6 +803,7 @@ def update_cells(
         for j in range(nclass):
             npts += votes[k, j]
         points += npts
+        voting = _top_votes(votes, tops, k, dynamic, walkable, dynamic_top_margin, npts)
         prior = float(height[c])
         pvar = float(variance[c])
         accept = used > 0.0  # a cell with only dynamic points: votes, no height
@@ -809,13 +824,37 @@ def update_cells(
             height[c] = prior + gain * (meas - prior)
             variance[c] = min(max(new_var, min_variance), max_variance)
             count[c] += int(used)
-        inv = 1.0 / npts
+        inv = 1.0 / voting
         for j in range(nclass):
             old, vote = evidence[c, j], votes[k, j]
             if old != 0.0 or vote != 0:  # most classes are never seen in a cell: leave their zeros alone
-                ev = class_decay * old + float(vote) * inv
+                decay = dynamic_decay if dynamic[j] and vote == 0 else class_decay
+                ev = decay * old + float(vote) * inv
                 evidence[c, j] = ev if ev > EVIDENCE_FLOOR else 0.0
     return points
+
+
+@njit(inline="always", **_JIT)
+def _top_votes(
+    votes: np.ndarray, tops: np.ndarray, k: int, dynamic: np.ndarray, walkable: np.ndarray, margin: float, npts: int
+) -> int:
+    """Touched cell k's voting points (of its ``npts``): where a ``dynamic`` class holds its highest point (``tops``),
+    the votes of each ``walkable`` class whose points all lie more than ``margin`` below that are set to 0 (a
+    person's points above the floor seen under an arm or between the legs make the cell the person's, whatever
+    their shares; a wall's points keep their votes, so labels of a person on a wall do not take its cells); else
+    every point votes."""
+    top, top_class = -np.inf, 0
+    for j in range(votes.shape[1]):
+        if votes[k, j] > 0 and tops[k, j] > top:
+            top, top_class = tops[k, j], j
+    if not dynamic[top_class]:
+        return npts
+    voting = 0
+    for j in range(votes.shape[1]):
+        if walkable[j] and tops[k, j] < top - margin:
+            votes[k, j] = 0
+        voting += votes[k, j]
+    return voting
 
 
 @njit(**_JIT)
