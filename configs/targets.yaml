@@ -45,14 +45,16 @@ noisy_session:                    # mapped with --set fusion.registration=true (
 # "Segmentation"; the depth-aware head since the thirteenth session, on a 16-epoch schedule since the fourteenth,
 # 128 channels wide since the fifteenth, reading the pose's gravity since the sixteenth, more scenes since the
 # twentieth, its whole class-image path trained and blended with its start since the twenty-second):
-# `make demo` semantic cell accuracy >= 90% (95.22%), ground IoU >= 90% (94.8%) and stairs IoU >= 85% (95.7%; the
+# `make demo` semantic cell accuracy >= 90% (95.40%; 95.22% before the fusion's person rules), ground IoU >= 90%
+# (95.0%) and stairs IoU >= 85% (95.7%; the
 # RGB head before it 94.4 / 93.9 / 90.8%, and a
 # replay of that one's training on another machine 74.8% stairs IoU: sample_data/README.md), the seed-11 session
 # >= 85% (94.8%), the test split's mask mAP >= 35% by the class image's regions as instances (45.5%, since the
 # nineteenth session; the prototype masks 8.5%), its per-pixel semantic accuracy >= 92% (92.07% upsampled guided by
 # depth as build-map does, since the twenty-second session: too thin a margin for a bar, and the 150-image split is
-# too slow to render for CI). Not met: person/door >= 50% (22.3 / 0%; with the recorded labels the map's person IoU
-# is 40.9%: the bar is beyond the fusion, not only the segmenter); the test split's mask AP50 >= 65% (regions 60.7%,
+# too slow to render for CI). Not met: person/door >= 50% (24.5 / 0% since the fusion's person rules, 22.3% before;
+# with the recorded labels the map's person IoU is 46.8%, 40.9% before: the bar is beyond the fusion, not only the
+# segmenter); the test split's mask AP50 >= 65% (regions 60.7%,
 # prototype masks 17.2%; sample_data/README.md records where the training runs stand). The
 # bars below are not the measured figures minus a margin: each says what a map user relies on, against references
 # that do not come from the model:
@@ -101,8 +103,9 @@ segmenter:
     region_ap50: {ground: 0.5, stairs: 0.5, person: 0.5}
     region_map: 0.35
   real_bag:  # the README's bag command; a wall corner, every cell should be obstacle: a wall mapped as stairs would
-    # send a robot up it. Measured 10.5% stairs, 76.4% obstacle (the twentieth session's head 7.4 / 79.0%); the heads
-    # without gravity 17-19% / 68-73%, the twenty-second session's run before its blend 20.6 / 68.2%.
+    # send a robot up it. Measured 10.2% stairs, 74.9% obstacle (10.5 / 76.4% before the fusion's person rules; the
+    # twentieth session's head 7.4 / 79.0%); the heads without gravity 17-19% / 68-73%, the twenty-second session's run
+    # before its blend 20.6 / 68.2%; the person rules taking a wall's votes too, 63.5% obstacle.
     stairs_share_max: 0.15
     obstacle_share_min: 0.7
   demo_map:
