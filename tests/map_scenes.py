@@ -277,7 +277,8 @@ def numpy_fuse(
     w = (np.float32(1.0) / var[ok].astype(np.float32)).astype(np.float64)
     hh = h[ok].astype(np.float64)
     lab = np.where(labels[ok] < NUM_CLASSES, labels[ok], 0)
-    static = ~np.isin(lab, [SemanticClass[name.upper()] for name in params.dynamic_classes])
+    static_class = ~np.isin(np.arange(NUM_CLASSES), [SemanticClass[name.upper()] for name in params.dynamic_classes])
+    static = static_class[lab]
     cells, inverse = np.unique(cell, return_inverse=True)
     order = np.argsort(inverse, kind="stable")
     first = np.searchsorted(inverse[order], np.arange(len(cells)))
@@ -329,7 +330,6 @@ def numpy_fuse(
     meas_h = meas_h - design @ plane
     meas_v = inv_w + np.einsum("ni,ij,nj->n", design, plane_cov, design)
     npts = np.bincount(inverse)
-    static_class = ~np.isin(np.arange(NUM_CLASSES), [SemanticClass[name.upper()] for name in params.dynamic_classes])
     votes = np.bincount(inverse * NUM_CLASSES + lab, minlength=len(cells) * NUM_CLASSES).reshape(-1, NUM_CLASSES)
     if params.dynamic_top_margin is not None:  # under a dynamic class's top point, what lies lower does not vote
         tops = np.full((len(cells), NUM_CLASSES), -np.inf)

@@ -124,11 +124,13 @@ def test_a_person_above_the_floor_claims_the_cell() -> None:
     above a wall's (background) take no vote from the wall: the shares vote."""
     g, p, b = SemanticClass.GROUND, SemanticClass.PERSON, SemanticClass.BACKGROUND
 
-    def evidence(heights: list[float], labels: list[int], margin: float | None = 0.1) -> np.ndarray:
+    def fused(heights: list[float], labels: list[int], margin: float | None = 0.1) -> DenseView:
         emap = _one_cell()
-        params = FusionConfig(dynamic_top_margin=margin)
-        fuse(emap.tiles, _at_cell(heights, [1e-4] * len(heights), labels), params)
-        return emap.class_evidence[0, 0, [g, p, b]]
+        fuse(emap.tiles, _at_cell(heights, [1e-4] * len(heights), labels), FusionConfig(dynamic_top_margin=margin))
+        return emap
+
+    def evidence(heights: list[float], labels: list[int], margin: float | None = 0.1) -> np.ndarray:
+        return fused(heights, labels, margin).class_evidence[0, 0, [g, p, b]]
 
     arm = ([0.0] * 8 + [1.2, 1.1], [g] * 8 + [p] * 2)
     np.testing.assert_allclose(evidence(*arm), [0.0, 1.0, 0.0])
@@ -138,16 +140,13 @@ def test_a_person_above_the_floor_claims_the_cell() -> None:
     # the floor keeps its votes where any of its points lies within the margin of the top: 1.15 against 1.2
     np.testing.assert_allclose(evidence([0.0] * 4 + [1.15] * 4 + [1.2] * 2, [g] * 8 + [p] * 2), [0.8, 0.2, 0.0])
     s = SemanticClass.STAIRS  # a tread under a person's arm loses its votes like the floor
-    emap = _one_cell()
-    fuse(emap.tiles, _at_cell([0.3] * 8 + [1.2] * 2, [1e-4] * 10, [s] * 8 + [p] * 2), FusionConfig())
-    np.testing.assert_allclose(emap.class_evidence[0, 0, [s, p]], [0.0, 1.0])
+    tread = fused([0.3] * 8 + [1.2] * 2, [s] * 8 + [p] * 2)
+    np.testing.assert_allclose(tread.class_evidence[0, 0, [s, p]], [0.0, 1.0])
     under_table = ([0.0] * 6 + [0.5, 0.6] + [1.0] * 2, [g] * 6 + [p] * 2 + [b] * 2)
     np.testing.assert_allclose(evidence(*under_table), [0.6, 0.2, 0.2])
     on_a_wall = ([0.0] * 2 + [0.3, 0.6, 0.9, 1.2] + [1.6] * 4, [g] * 2 + [b] * 4 + [p] * 4)
     np.testing.assert_allclose(evidence(*on_a_wall), [0.0, 0.5, 0.5])  # the floor's votes go, the wall's stay
-    emap = _one_cell()
-    fuse(emap.tiles, _at_cell(arm[0], [1e-4] * 10, arm[1]), FusionConfig())
-    assert emap.classes(0.8)[0, 0] == p
+    assert fused(*arm).classes(0.8)[0, 0] == p
 
 
 def test_walkable_merge_labels_ground_stairs_mixtures_walkable_only() -> None:
