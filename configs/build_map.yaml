@@ -55,6 +55,7 @@ fusion:                     # semcli/pipeline/fusion.py documents the model
   visibility_margin: 0.05   # m a ray must pass below a cell (beyond gate·σh) to see through it
   dynamic_classes: [person] # classes that move: class evidence only, no height (the terrain shows what they hid)
   dynamic_top_margin: 0.1   # m: where a dynamic class has a cell's top point, ground/stairs this far below don't vote
+  dynamic_ground_search: 0.1  # m: a cell only dynamic points reached, within the margin of the terrain this near, doesn't vote
   class_dominance: 0.8      # a cell's class is the dominant one above this share of its evidence, else obstacle
   merge_walkable: true      # no class dominates but ground + stairs do: the larger of the two, not obstacle
   class_decay: 0.9          # decay of a cell's class evidence per observed frame, so a person who walked away fades

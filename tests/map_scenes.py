@@ -253,6 +253,18 @@ def _numpy_register(
     return plane, plane_cov
 
 
+def _terrain_beside(height: np.ndarray, row: int, col: int, rings: int) -> float:
+    """The lowest height of the nearest ring of cells (Chebyshev distance 1..rings) around (row, col) that has
+    one; inf when none has."""
+    rr, cc = np.indices(height.shape)
+    ring = np.maximum(np.abs(rr - row), np.abs(cc - col))
+    for r in range(1, rings + 1):
+        known = height[(ring == r) & np.isfinite(height)]
+        if known.size:
+            return float(known.min())
+    return np.inf
+
+
 def numpy_fuse(
     layers: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
     origin: tuple[float, float],
@@ -265,7 +277,8 @@ def numpy_fuse(
     one rank of points per cell at a time (vectorised over the cells) from the points of classes not in
     ``dynamic_classes``, the frame is registered against the map (``pose``: sensor xyz, its plane covariance and
     the map's offset information, which is updated), then one update per cell (its class votes from all points,
-    but those of the classes under a dynamic class's top point by more than ``dynamic_top_margin``; its height
+    but those of the classes under a dynamic class's top point by more than ``dynamic_top_margin``, and those of a
+    cell without a height whose dynamic points lie within that margin of the terrain beside it; its height
     only from the clusters)."""
     x, y, h, var, labels = meas
     height, variance, count, evidence = layers
@@ -338,10 +351,18 @@ def numpy_fuse(
         below = tops < tops.max(axis=1, keepdims=True) - params.dynamic_top_margin
         walkable = np.isin(np.arange(NUM_CLASSES), list(TRAVERSABLE))
         votes[~static_class[top_class, None] & below & walkable] = 0
+        if params.dynamic_ground_search > 0:  # a cell without a height, its points on the terrain beside it
+            rings = int(np.ceil(params.dynamic_ground_search / resolution - 1e-9))
+            no_static = np.bincount(inverse, weights=static, minlength=len(cells)) == 0
+            for i in np.flatnonzero(no_static & np.isnan(height.reshape(-1)[cells])):
+                terrain = _terrain_beside(height, int(cells[i] // cols), int(cells[i] % cols), rings)
+                if terrain < np.inf and hh[inverse == i].max() < terrain + params.dynamic_top_margin:
+                    votes[i] = 0
         npts = votes.sum(axis=1)
     hf, vf, cf, ef = height.reshape(-1), variance.reshape(-1), count.reshape(-1), evidence.reshape(-1, NUM_CLASSES)
     decay = np.where(~static_class & (votes == 0), params.dynamic_decay, params.class_decay)
-    ef[cells] = decay * ef[cells] + votes / npts[:, None]
+    with np.errstate(divide="ignore", invalid="ignore"):  # a cell none of whose points vote only decays
+        ef[cells] = decay * ef[cells] + np.where(npts[:, None] > 0, votes / npts[:, None], 0.0)
     has = used > 0  # the height update: cells with a measurement (not only dynamic points)
     cells, meas_h, meas_v, used = cells[has], meas_h[has], meas_v[has], used[has]
     max_var = np.float32(params.max_variance)  # the layer holds the float32 max

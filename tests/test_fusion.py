@@ -149,6 +149,53 @@ def test_a_person_above_the_floor_claims_the_cell() -> None:
     assert fused(*arm).classes(0.8)[0, 0] == p
 
 
+def test_person_points_on_the_terrain_beside_a_cell_without_height_do_not_vote() -> None:
+    """A 2 cm map whose floor (0 m) was seen in cell (2, 2) and a tread (0.3 m) in (2, 6): two person points in a cell
+    without a height of its own vote only if their top stands at least dynamic_top_margin (0.1 m) above the lowest
+    height of the nearest ring of cells (Chebyshev distance) that has one, searched up to dynamic_ground_search
+    (0.1 m: 5 cells). A cell whose votes all go keeps no evidence (unobserved), though its points reached it."""
+    g, s, p = SemanticClass.GROUND, SemanticClass.STAIRS, SemanticClass.PERSON
+
+    def person_evidence(cell: tuple[int, int], top: float, params: FusionConfig | None = None) -> float:
+        emap = DenseView(GridGeometry(rows=14, cols=16, resolution=0.02, origin_xy=(0.0, 0.0)))
+        seen = HeightMeasurements(
+            np.array([0.05, 0.13], np.float32), np.array([0.05, 0.05], np.float32), np.array([0.0, 0.3], np.float32),
+            np.full(2, 1e-4, np.float32), np.array([g, s], np.uint8),
+        )  # fmt: skip
+        fuse(emap.tiles, seen, FusionConfig())
+        x, y = np.float32(cell[1] * 0.02 + 0.01), np.float32(cell[0] * 0.02 + 0.01)
+        person = HeightMeasurements(
+            np.full(2, x), np.full(2, y), np.array([top - 0.01, top], np.float32), np.full(2, 1e-4, np.float32),
+            np.full(2, p, np.uint8),
+        )  # fmt: skip
+        assert fuse(emap.tiles, person, params or FusionConfig()) == 2
+        assert np.isnan(emap.height[cell])
+        return float(emap.class_evidence[cell][p])
+
+    assert FusionConfig().dynamic_top_margin == 0.1 and FusionConfig().dynamic_ground_search == 0.1
+    assert person_evidence((2, 3), 0.05) == 0.0  # beside the floor: the floor labelled person
+    assert person_evidence((2, 3), 0.09) == 0.0
+    assert person_evidence((2, 3), 0.11) == 1.0  # above the margin: a person
+    assert person_evidence((4, 4), 0.05) == 0.0  # the floor two cells away on the diagonal: ring 2
+    assert person_evidence((2, 7), 0.35) == 0.0  # on the tread in ring 1 (the floor in ring 5 is not the terrain)
+    assert person_evidence((2, 7), 0.45) == 1.0
+    assert person_evidence((2, 7), 0.05) == 0.0  # lower than the tread counts as on the terrain too
+    assert person_evidence((2, 4), 0.35) == 1.0  # floor and tread both in ring 2: the lowest, the floor
+    assert person_evidence((2, 12), 0.05) == 1.0  # the tread 6 cells away: beyond the search, no terrain
+    assert person_evidence((9, 2), 0.05) == 1.0  # the floor 7 rows away
+    assert person_evidence((2, 3), 0.05, FusionConfig(dynamic_ground_search=0.0)) == 1.0
+    assert person_evidence((2, 3), 0.05, FusionConfig(dynamic_top_margin=None)) == 1.0
+    emap = DenseView(GridGeometry(rows=1, cols=2, resolution=0.02, origin_xy=(0.0, 0.0)))
+    both = HeightMeasurements(
+        np.array([0.01, 0.03, 0.03], np.float32), np.full(3, 0.01, np.float32), np.array([0.0, 0.02, 0.03], np.float32),
+        np.full(3, 1e-4, np.float32), np.array([g, p, p], np.uint8),
+    )  # fmt: skip
+    fuse(emap.tiles, both, FusionConfig())  # within one frame the floor beside has no height yet: the person votes
+    assert emap.classes(0.8).tolist() == [[g, p]]
+    fuse(emap.tiles, both, FusionConfig())  # the next frame reads the floor's height: the person only decays
+    assert emap.class_evidence[0, 1, p] == pytest.approx(FusionConfig().dynamic_decay)
+
+
 def test_walkable_merge_labels_ground_stairs_mixtures_walkable_only() -> None:
     g, s, p, o = SemanticClass.GROUND, SemanticClass.STAIRS, SemanticClass.PERSON, SemanticClass.OBSTACLE
     # 60/40 ground/stairs, 30/70, 60/20/20 with a person (walkable share exactly 80 %), 50/50

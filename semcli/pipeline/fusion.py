@@ -92,7 +92,7 @@ them it is not (the gate decides per frame, the clamps apply per frame).
   dominance rule, and with ``merge_walkable`` keeps ground/stairs mixtures walkable). With decay λ, old evidence
   fades geometrically: a cell seen as a static class for ever and then as floor becomes ground after ⌈ln(1 −
   dominance)/ln λ⌉ floor frames (16 for λ = 0.9, dominance 0.8). Cells not observed keep their evidence.
-  Two rules for the dynamic classes, which are things that stand on the terrain for a moment:
+  Three rules for the dynamic classes, which are things that stand on the terrain for a moment:
   - Where a dynamic class's point is a cell's highest in the frame, the walkable classes (WALKABLE) whose points
     there all lie more than ``dynamic_top_margin`` below it do not vote. The cell is the person's, not the floor's
     seen between the legs or under an arm: the map's class is its top surface's. A foot lower than
@@ -100,8 +100,13 @@ them it is not (the gate decides per frame, the clamps apply per frame).
     take the wall's cells (on the real D435 bag, obstacle 74.9% of the cells, 63.5% if walls lost their votes too).
   - A dynamic class's evidence decays by ``dynamic_decay`` instead of λ in a frame that sees the cell without it,
     so the trail a person walked fades once the floor there is seen again: 6 floor frames at 0.7 instead of 16.
-  Over 12 synthetic sessions both raise the means of person IoU and cell accuracy (README, "People in the class
-  layer").
+  - A cell that has no height of its own (only dynamic points have reached it, in this frame and before) takes the
+    terrain beside it: the lowest height in the nearest ring of cells that has one, up to
+    ``dynamic_ground_search`` away. If its points all lie less than ``dynamic_top_margin`` above that, they cast
+    no votes (the cell's evidence only decays): they are the floor at a person's feet that the segmenter labelled
+    person, in cells that no other frame sees (on the sample session 101 floor cells were mapped person this way).
+    The heights are those before the frame, so the order of the cells does not matter.
+  Measured over synthetic sessions in README, "People in the class layer".
 """
 
 from __future__ import annotations
@@ -206,6 +211,7 @@ def fuse(emap: TiledMap, meas: HeightMeasurements, params: FusionConfig, workspa
         WALKABLE[:nclass],
         math.inf if params.dynamic_top_margin is None else params.dynamic_top_margin,
         params.dynamic_decay,
+        0 if params.dynamic_top_margin is None else math.ceil(params.dynamic_ground_search / res - 1e-9),
         *layers,
         evidence,
         params.upper_min_points,
@@ -223,6 +229,8 @@ def fuse(emap: TiledMap, meas: HeightMeasurements, params: FusionConfig, workspa
         sensor,
         plane,
         plane_cov,
+        emap.table,
+        *emap.table_origin,
     )
 
 

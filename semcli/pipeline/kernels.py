@@ -466,13 +466,18 @@ def _frame_measurement(
 
 
 @njit(inline="always", **_JIT)
-def _cell_offset(c: int, tiles: np.ndarray, shift: int, x0: float, y0: float, res: float) -> tuple[float, float]:
-    """Horizontal offset of flat cell ``c``'s centre (tile pool index slot·tile² + local, see tile_cell; ``tiles``:
-    the (row, col) of each slot's tile) from (x0, y0), the sensor's position minus the map origin."""
+def _row_col(c: int, tiles: np.ndarray, shift: int) -> tuple[int, int]:
+    """Absolute (row, col) of flat cell ``c`` (tile pool index slot·tile² + local, see tile_cell; ``tiles``: the
+    (row, col) of each slot's tile)."""
     t = 1 << shift
     slot, local = c >> (2 * shift), c & (t * t - 1)
-    row = tiles[slot, 0] * t + (local >> shift)
-    col = tiles[slot, 1] * t + (local & (t - 1))
+    return tiles[slot, 0] * t + (local >> shift), tiles[slot, 1] * t + (local & (t - 1))
+
+
+@njit(inline="always", **_JIT)
+def _cell_offset(c: int, tiles: np.ndarray, shift: int, x0: float, y0: float, res: float) -> tuple[float, float]:
+    """Horizontal offset of flat cell ``c``'s centre from (x0, y0), the sensor's position minus the map origin."""
+    row, col = _row_col(c, tiles, shift)
     return (col + 0.5) * res - x0, (row + 0.5) * res - y0
 
 
@@ -759,6 +764,7 @@ def update_cells(
     walkable: np.ndarray,
     dynamic_top_margin: float,
     dynamic_decay: float,
+    ground_search: int,
     height: np.ndarray,
     variance: np.ndarray,
     count: np.ndarray,
@@ -778,6 +784,9 @@ def update_cells(
     sensor: np.ndarray,
     plane: np.ndarray,
     plane_cov: np.ndarray,
+    table: np.ndarray,
+    table_row0: int,
+    table_col0: int,
 ) -> int:
     """One gated, clamped Kalman update and one decayed evidence update per cell accumulate_cells touched (see
     fusion.py), resetting their ``slot`` to −1; returns the points those cells got (gated or not, their class
@@ -786,10 +795,18 @@ def update_cells(
     the variance of the offset (``plane_cov``) there; (dx, dy) of a cell is its centre less the ``sensor`` xy
     (``grid``: origin x, origin y, resolution). The layers come flattened (cell = slot·tile² + local, tile_cell).
     The class votes are _top_votes': where a ``dynamic`` class holds a cell's highest point, the ``walkable`` classes
-    whose points all lie more than ``dynamic_top_margin`` below it do not vote; a dynamic class's evidence decays by
-    ``dynamic_decay`` instead of ``class_decay`` in a frame that sees the cell without it."""
+    whose points all lie more than ``dynamic_top_margin`` below it do not vote; in a cell without a height of its
+    own, dynamic points within that margin of the terrain up to ``ground_search`` cells away do not vote either
+    (_drop_votes_on_terrain; ``table``, ``table_row0``, ``table_col0``: the tile table, tile_cell); a dynamic
+    class's evidence decays by ``dynamic_decay`` instead of ``class_decay`` in a frame that sees the cell without
+    it, and a cell none of whose points vote only decays."""
     nclass = evidence.shape[1]
     points = 0
+    if ground_search > 0:
+        points += _drop_votes_on_terrain(
+            touched, cells, sums, votes, tops, dynamic_top_margin, ground_search, height, tiles, tile_shift, table,
+            table_row0, table_col0,
+        )  # fmt: skip
     x0, y0, res = sensor[0] - grid[0], sensor[1] - grid[1], grid[2]
     p0, p1, p2 = plane[0], plane[1], plane[2]
     for k in range(touched):
@@ -824,7 +841,7 @@ def update_cells(
             height[c] = prior + gain * (meas - prior)
             variance[c] = min(max(new_var, min_variance), max_variance)
             count[c] += int(used)
-        inv = 1.0 / voting
+        inv = 1.0 / voting if voting > 0 else 0.0
         for j in range(nclass):
             old, vote = evidence[c, j], votes[k, j]
             if old != 0.0 or vote != 0:  # most classes are never seen in a cell: leave their zeros alone
@@ -832,6 +849,55 @@ def update_cells(
                 ev = decay * old + float(vote) * inv
                 evidence[c, j] = ev if ev > EVIDENCE_FLOOR else 0.0
     return points
+
+
+@njit(**_JIT)
+def _drop_votes_on_terrain(
+    touched: int,
+    cells: np.ndarray,
+    sums: np.ndarray,
+    votes: np.ndarray,
+    tops: np.ndarray,
+    margin: float,
+    search: int,
+    height: np.ndarray,
+    tiles: np.ndarray,
+    shift: int,
+    table: np.ndarray,
+    table_row0: int,
+    table_col0: int,
+) -> int:
+    """Zero the votes of the touched cells that have no height of their own (none fused before the frame, no static
+    point in it: only dynamic points) and whose points all lie less than ``margin`` above the terrain beside them,
+    the lowest height in the nearest ring of cells (Chebyshev distance 1..``search``) that has one; returns how many
+    votes it zeroed. Such points are the floor at a person's feet that the segmenter labelled person: in the cells
+    nothing else sees they would make the floor person. Run before any cell of the frame is updated, so every cell
+    reads the heights as they were before the frame."""
+    dropped = 0
+    for k in range(touched):
+        c = cells[k]
+        if sums[k, 2] + sums[k, 5] > 0.0 or not math.isnan(height[c]):
+            continue
+        row, col = _row_col(c, tiles, shift)
+        terrain = np.inf
+        for ring in range(1, search + 1):
+            for dr in range(-ring, ring + 1):
+                step = 1 if abs(dr) == ring else 2 * ring  # the ring's top and bottom rows, its sides' two cells
+                for dc in range(-ring, ring + 1, step):
+                    n = tile_cell(row + dr, col + dc, table, table_row0, table_col0, shift)
+                    if n >= 0 and height[n] < terrain:  # a cell without a height (nan) never is
+                        terrain = height[n]
+            if terrain < np.inf:
+                break
+        top = -np.inf
+        for j in range(votes.shape[1]):
+            if votes[k, j] > 0:
+                top = max(top, tops[k, j])
+        if terrain < np.inf and top < terrain + margin:
+            for j in range(votes.shape[1]):
+                dropped += votes[k, j]
+                votes[k, j] = 0
+    return dropped
 
 
 @njit(inline="always", **_JIT)
