@@ -186,10 +186,10 @@ class FusionConfig(Strict):
     lie more than this (m) below it cast no votes in that frame (fusion.py, Semantics): the cell is the person's, not
     the floor's seen under an arm or between the legs. None: every point votes by its share."""
     dynamic_ground_search: NonNegative = 0.1
-    """How far (m) beside a cell that has no height of its own (only dynamic points have reached it) the terrain is
-    looked for: if its dynamic points all lie less than ``dynamic_top_margin`` above the lowest height in the nearest
-    ring of cells that has one, they cast no votes (fusion.py, Semantics): the floor at a person's feet that the
-    segmenter labelled person. 0, or ``dynamic_top_margin`` None: they vote."""
+    """How far (m, rounded up to whole cells) beside a cell that has no height and only dynamic points in a frame the
+    terrain is looked for: if those points all lie less than ``dynamic_top_margin`` above the lowest height in the
+    nearest ring of cells that has one, they cast no votes (fusion.py, Semantics): the floor at a person's feet that
+    the segmenter labelled person. 0, or ``dynamic_top_margin`` None: they vote."""
     class_dominance: Annotated[float, Field(gt=0, le=1)] = 0.8
     """Share of the evidence a class must exceed to be the cell's class (else obstacle)."""
     merge_walkable: bool = True

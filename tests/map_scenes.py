@@ -278,7 +278,8 @@ def numpy_fuse(
     ``dynamic_classes``, the frame is registered against the map (``pose``: sensor xyz, its plane covariance and
     the map's offset information, which is updated), then one update per cell (its class votes from all points,
     but those of the classes under a dynamic class's top point by more than ``dynamic_top_margin``, and those of a
-    cell without a height whose dynamic points lie within that margin of the terrain beside it; its height
+    cell without a height whose dynamic points (less the frame's plane) lie within that margin of the terrain beside
+    it; its height
     only from the clusters)."""
     x, y, h, var, labels = meas
     height, variance, count, evidence = layers
@@ -356,7 +357,8 @@ def numpy_fuse(
             no_static = np.bincount(inverse, weights=static, minlength=len(cells)) == 0
             for i in np.flatnonzero(no_static & np.isnan(height.reshape(-1)[cells])):
                 terrain = _terrain_beside(height, int(cells[i] // cols), int(cells[i] % cols), rings)
-                if terrain < np.inf and hh[inverse == i].max() < terrain + params.dynamic_top_margin:
+                top = hh[inverse == i].max() - design[i] @ plane  # in the registered frame, as the map's heights
+                if terrain < np.inf and top < terrain + params.dynamic_top_margin:
                     votes[i] = 0
         npts = votes.sum(axis=1)
     hf, vf, cf, ef = height.reshape(-1), variance.reshape(-1), count.reshape(-1), evidence.reshape(-1, NUM_CLASSES)

@@ -181,6 +181,7 @@ def test_person_points_on_the_terrain_beside_a_cell_without_height_do_not_vote()
     assert person_evidence((2, 7), 0.45) == 1.0
     assert person_evidence((2, 7), 0.05) == 0.0  # lower than the tread counts as on the terrain too
     assert person_evidence((2, 4), 0.35) == 1.0  # floor and tread both in ring 2: the lowest, the floor
+    assert person_evidence((2, 11), 0.35) == 0.0  # the tread 5 cells away, in the next 8-cell tile: the last ring
     assert person_evidence((2, 12), 0.05) == 1.0  # the tread 6 cells away: beyond the search, no terrain
     assert person_evidence((9, 2), 0.05) == 1.0  # the floor 7 rows away
     assert person_evidence((2, 3), 0.05, FusionConfig(dynamic_ground_search=0.0)) == 1.0
@@ -366,6 +367,8 @@ def test_kernel_matches_numpy_reference_over_frames(resolution: float, dynamic: 
     emap = DenseView(geo)
     ref = (emap.height.copy(), emap.variance.copy(), emap.count.copy(), emap.class_evidence.copy())
     ref_offset = np.zeros((3, 3))
+    off = tuple(a.copy() for a in ref), np.zeros((3, 3))  # the reference without the terrain rule, which must differ
+    off_params = params.model_copy(update={"dynamic_ground_search": 0.0})
     sensor = np.array([-2.5, 0.0, 0.6])
     prior = np.diag([1e-4, 1.2e-5, 1.2e-5])  # 1 cm, 0.2°
     ws = Workspace()
@@ -391,11 +394,14 @@ def test_kernel_matches_numpy_reference_over_frames(resolution: float, dynamic: 
         rays = valid[valid % stride == (frame + 1) % stride]
         numpy_clear_seen_through(ref, geo.origin_xy, geo.resolution, (x[rays], y[rays], h[rays]), sensor, params)
         numpy_fuse(ref, geo.origin_xy, geo.resolution, (x, y, h, var, labels), params, (sensor, prior, ref_offset))
+        numpy_clear_seen_through(off[0], geo.origin_xy, geo.resolution, (x[rays], y[rays], h[rays]), sensor, params)
+        numpy_fuse(off[0], geo.origin_xy, geo.resolution, (x, y, h, var, labels), off_params, (sensor, prior, off[1]))
     xs, ys = geo.cell_centres()
     block_cells = emap.height[np.abs(ys) < 0.5][:, (xs > -1.9) & (xs < -1.1)]
     assert np.isnan(block_cells).all()  # not measured again: cleared by the rays that passed below their top
     votes_only = np.isnan(emap.height) & (emap.class_evidence.sum(axis=2) > 0)  # cells only dynamic points reached
     assert votes_only.any() == bool(dynamic)
+    assert (np.abs(off[0][3] - ref[3]).max() > 0.1) == bool(dynamic)  # the terrain rule dropped votes
     np.testing.assert_allclose(emap.height, ref[0], rtol=1e-5, atol=1e-6, equal_nan=True)
     np.testing.assert_allclose(emap.variance, ref[1], rtol=1e-4, equal_nan=True)
     np.testing.assert_array_equal(emap.count, ref[2])
@@ -436,6 +442,29 @@ def test_registration_splits_a_frame_offset_with_the_map_by_their_pose_variances
             half = prior / 2
             var = half[0, 0] + half[1, 1] * dx**2 + half[2, 2] * dy**2 + 1e-6 / 4
             np.testing.assert_allclose(emap.variance[only_second], (0.01 * var / (0.01 + var))[only_second], rtol=1e-3)
+
+
+def test_the_terrain_rule_judges_a_registered_frame_in_the_map_frame() -> None:
+    """A floor (0 m) seen in one frame, then again 2.4 cm higher (a pose error of the second frame, σ 1 cm), with two
+    person points 0.105 m up in a cell beside it that has no height. Registration removes half the offset (the map
+    rests on one frame of the same prior), so in the map's frame the points lie 0.093 m above the floor: within the
+    0.1 m margin, they do not vote. Unregistered, 0.105 m stands above it and they do."""
+    geo = GridGeometry(rows=20, cols=30, resolution=0.02, origin_xy=(0.0, 0.0))
+    sensor, prior = np.array([-0.5, 0.2, 1.0]), np.diag([1e-4, 1.2e-5, 1.2e-5])
+    xs, ys = geo.cell_centres()
+    gx, gy = (g.ravel().astype(np.float32) for g in np.meshgrid(xs[xs < 0.5], ys))
+    g, p = SemanticClass.GROUND, SemanticClass.PERSON
+    for registration, expected in ((True, 0.0), (False, 1.0)):
+        emap, ws = DenseView(geo), Workspace()
+        params = FusionConfig(registration=registration)
+        for raise_by, person in ((0.0, 0), (0.024, 2)):
+            x = np.concatenate([np.repeat(gx, 4), np.full(person, 0.51, np.float32)])
+            y = np.concatenate([np.repeat(gy, 4), np.full(person, 0.21, np.float32)])
+            h = np.concatenate([np.full(4 * len(gx), raise_by), np.full(person, 0.105)]).astype(np.float32)
+            labels = np.concatenate([np.full(4 * len(gx), g), np.full(person, p)]).astype(np.uint8)
+            fuse(emap.tiles, HeightMeasurements(x, y, h, np.full(len(x), 1e-6, np.float32), labels, sensor, prior),
+                 params, ws)  # fmt: skip
+        assert np.isnan(emap.height[10, 25]) and emap.class_evidence[10, 25, p] == expected
 
 
 def test_gauge_refit_moves_the_map_to_the_mean_of_all_frames_planes() -> None:

@@ -100,13 +100,15 @@ them it is not (the gate decides per frame, the clamps apply per frame).
     take the wall's cells (on the real D435 bag, obstacle 74.9% of the cells, 63.5% if walls lost their votes too).
   - A dynamic class's evidence decays by ``dynamic_decay`` instead of λ in a frame that sees the cell without it,
     so the trail a person walked fades once the floor there is seen again: 6 floor frames at 0.7 instead of 16.
-  - A cell that has no height of its own (only dynamic points have reached it, in this frame and before) takes the
-    terrain beside it: the lowest height in the nearest ring of cells that has one, up to
-    ``dynamic_ground_search`` away. If its points all lie less than ``dynamic_top_margin`` above that, they cast
-    no votes (the cell's evidence only decays): they are the floor at a person's feet that the segmenter labelled
-    person, in cells that no other frame sees (on the sample session 101 floor cells were mapped person this way).
-    The heights are those before the frame, so the order of the cells does not matter.
-  Measured over synthetic sessions in README, "People in the class layer".
+  - A cell that has no height (only dynamic points have reached it, or this frame's rays cleared it) and no static
+    point in the frame takes the terrain beside it: the lowest height in the nearest ring of cells that has one,
+    up to ``dynamic_ground_search`` away (rounded up to whole cells). If its points, less the frame's registration
+    plane, all lie less than ``dynamic_top_margin`` above that, they cast no votes (the cell's evidence only
+    decays): they are the floor at a person's feet that the segmenter labelled person, in cells that no other frame
+    sees (on the sample session 101 floor cells were mapped person this way). Every cell reads the heights as the
+    frame's rays left them, before its updates, so the order of the cells does not matter.
+  Measured over synthetic sessions in README, "People in the class layer" and "A person's label spilt onto the
+  floor".
 """
 
 from __future__ import annotations

@@ -790,25 +790,25 @@ def update_cells(
 ) -> int:
     """One gated, clamped Kalman update and one decayed evidence update per cell accumulate_cells touched (see
     fusion.py), resetting their ``slot`` to −1; returns the points those cells got (gated or not, their class
-    votes); a cell that got only dynamic points gets its votes and no height update. The frame's
-    measurement of a cell (_frame_measurement) less the frame's offset ``plane`` at the cell is p̃, with σ² = 1/W +
-    the variance of the offset (``plane_cov``) there; (dx, dy) of a cell is its centre less the ``sensor`` xy
-    (``grid``: origin x, origin y, resolution). The layers come flattened (cell = slot·tile² + local, tile_cell).
-    The class votes are _top_votes': where a ``dynamic`` class holds a cell's highest point, the ``walkable`` classes
-    whose points all lie more than ``dynamic_top_margin`` below it do not vote; in a cell without a height of its
-    own, dynamic points within that margin of the terrain up to ``ground_search`` cells away do not vote either
+    votes); a cell that got only dynamic points gets its votes (unless they lie on the terrain beside it, below) and
+    no height update. The frame's measurement of a cell (_frame_measurement) less the frame's offset ``plane`` at the
+    cell is p̃, with σ² = 1/W + the variance of the offset (``plane_cov``) there; (dx, dy) of a cell is its centre
+    less the ``sensor`` xy (``grid``: origin x, origin y, resolution). The layers come flattened (cell = slot·tile² +
+    local, tile_cell). The class votes are _top_votes': where a ``dynamic`` class holds a cell's highest point, the
+    ``walkable`` classes whose points all lie more than ``dynamic_top_margin`` below it do not vote; in a cell without
+    a height, dynamic points within that margin of the terrain up to ``ground_search`` cells away do not vote either
     (_drop_votes_on_terrain; ``table``, ``table_row0``, ``table_col0``: the tile table, tile_cell); a dynamic
     class's evidence decays by ``dynamic_decay`` instead of ``class_decay`` in a frame that sees the cell without
     it, and a cell none of whose points vote only decays."""
     nclass = evidence.shape[1]
     points = 0
+    x0, y0, res = sensor[0] - grid[0], sensor[1] - grid[1], grid[2]
+    p0, p1, p2 = plane[0], plane[1], plane[2]
     if ground_search > 0:
         points += _drop_votes_on_terrain(
             touched, cells, sums, votes, tops, dynamic_top_margin, ground_search, height, tiles, tile_shift, table,
-            table_row0, table_col0,
+            table_row0, table_col0, x0, y0, res, plane,
         )  # fmt: skip
-    x0, y0, res = sensor[0] - grid[0], sensor[1] - grid[1], grid[2]
-    p0, p1, p2 = plane[0], plane[1], plane[2]
     for k in range(touched):
         c = cells[k]
         slot[c] = -1
@@ -866,13 +866,18 @@ def _drop_votes_on_terrain(
     table: np.ndarray,
     table_row0: int,
     table_col0: int,
+    x0: float,
+    y0: float,
+    res: float,
+    plane: np.ndarray,
 ) -> int:
-    """Zero the votes of the touched cells that have no height of their own (none fused before the frame, no static
-    point in it: only dynamic points) and whose points all lie less than ``margin`` above the terrain beside them,
-    the lowest height in the nearest ring of cells (Chebyshev distance 1..``search``) that has one; returns how many
-    votes it zeroed. Such points are the floor at a person's feet that the segmenter labelled person: in the cells
-    nothing else sees they would make the floor person. Run before any cell of the frame is updated, so every cell
-    reads the heights as they were before the frame."""
+    """Zero the votes of the touched cells that have no height (none fused, or cleared by this frame's rays, and no
+    static point in the frame: only dynamic points) and whose points all lie less than ``margin`` above the terrain
+    beside them, the lowest height in the nearest ring of cells (Chebyshev distance 1..``search``) that has one;
+    returns how many votes it zeroed. The cell's top point is first corrected by the frame's registration ``plane``
+    at the cell (update_cells' (x0, y0, res)), as the map's heights were. Such points are the floor at a person's
+    feet that the segmenter labelled person: in the cells nothing else sees they would make the floor person. Run
+    before any cell of the frame is updated, so every cell reads the heights as the frame's updates found them."""
     dropped = 0
     for k in range(touched):
         c = cells[k]
@@ -893,6 +898,8 @@ def _drop_votes_on_terrain(
         for j in range(votes.shape[1]):
             if votes[k, j] > 0:
                 top = max(top, tops[k, j])
+        dx, dy = _cell_offset(c, tiles, shift, x0, y0, res)
+        top -= plane[0] + plane[1] * dx + plane[2] * dy
         if terrain < np.inf and top < terrain + margin:
             for j in range(votes.shape[1]):
                 dropped += votes[k, j]
