@@ -894,17 +894,24 @@ def _drop_votes_on_terrain(
                         terrain = height[n]
             if terrain < np.inf:
                 break
-        top = -np.inf
-        for j in range(votes.shape[1]):
-            if votes[k, j] > 0:
-                top = max(top, tops[k, j])
         dx, dy = _cell_offset(c, tiles, shift, x0, y0, res)
-        top -= plane[0] + plane[1] * dx + plane[2] * dy
+        top = _highest(votes, tops, k)[0] - (plane[0] + plane[1] * dx + plane[2] * dy)
         if terrain < np.inf and top < terrain + margin:
             for j in range(votes.shape[1]):
                 dropped += votes[k, j]
                 votes[k, j] = 0
     return dropped
+
+
+@njit(inline="always", **_JIT)
+def _highest(votes: np.ndarray, tops: np.ndarray, k: int) -> tuple[float, int]:
+    """Touched cell k's highest point among the classes that vote there (``tops``) and its class; (−inf, 0) when
+    none votes."""
+    top, top_class = -np.inf, 0
+    for j in range(votes.shape[1]):
+        if votes[k, j] > 0 and tops[k, j] > top:
+            top, top_class = float(tops[k, j]), j
+    return top, top_class
 
 
 @njit(inline="always", **_JIT)
@@ -916,10 +923,7 @@ def _top_votes(
     person's points above the floor seen under an arm or between the legs make the cell the person's, whatever
     their shares; a wall's points keep their votes, so labels of a person on a wall do not take its cells); else
     every point votes."""
-    top, top_class = -np.inf, 0
-    for j in range(votes.shape[1]):
-        if votes[k, j] > 0 and tops[k, j] > top:
-            top, top_class = tops[k, j], j
+    top, top_class = _highest(votes, tops, k)
     if not dynamic[top_class]:
         return npts
     voting = 0
