@@ -58,6 +58,7 @@ fusion:                     # semcli/pipeline/fusion.py documents the model
   dynamic_ground_search: 0.1  # m: a cell only dynamic points reached, within the margin of the terrain this near, doesn't vote
   class_dominance: 0.8      # a cell's class is the dominant one above this share of its evidence, else obstacle
   merge_walkable: true      # no class dominates but ground + stairs do: the larger of the two, not obstacle
+  dynamic_share: 0.5        # no class dominates but a person + ground/stairs do: the person's if it holds this share
   class_decay: 0.9          # decay of a cell's class evidence per observed frame, so a person who walked away fades
   dynamic_decay: 0.7        # decay of a dynamic class's evidence per frame that sees its cell without it (the trail)
 

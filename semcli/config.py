@@ -196,6 +196,11 @@ class FusionConfig(Strict):
     """Where no class dominates but ground and stairs together do, the cell takes the larger of the two instead of
     obstacle (grid.ElevationMap.classes): a segmenter that confuses the two walkable classes should not block the
     way (false = the paper's rule as written)."""
+    dynamic_share: Annotated[float, Field(gt=0, le=1)] | None = 0.5
+    """Where no class dominates but a dynamic class and the walkable classes together do, the cell is the dynamic
+    class's if it holds at least this share of the evidence (grid.ElevationMap.classes): the floor that some views
+    saw under a person's arms is not a rival surface, so the cell is the person's rather than obstacle. Both are
+    untraversable, so the traversable layer is the same. None: obstacle, as the dominance rule alone gives."""
     class_decay: Annotated[float, Field(gt=0, le=1)] = 0.9
     """Factor on a cell's class evidence per frame in which the cell is observed (1 = plain counts)."""
     dynamic_decay: Annotated[float, Field(gt=0, le=1)] = 0.7

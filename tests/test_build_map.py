@@ -87,6 +87,30 @@ def test_static_pose_gives_the_same_map() -> None:
     _check_step_map(result)
 
 
+def _two_thirds_person(frame: Frame, pose: RigidTransform | None = None) -> np.ndarray:
+    """A 'model' that labels two pixels in three of the step scene person and leaves the rest as recorded."""
+    labels = frame.ground_truth.class_image.copy()
+    v, u = np.indices(labels.shape)
+    labels[(u + v) % 3 != 0] = SemanticClass.PERSON
+    return labels
+
+
+def test_the_run_s_class_layer_gives_the_cells_of_a_person_on_the_floor_by_fusion_dynamic_share() -> None:
+    """Person points at the floor's height claim nothing (dynamic_top_margin), so each floor cell holds about 2/3
+    person and 1/3 ground evidence: the person's by the default dynamic_share (0.5), obstacle without it."""
+    cfg = _config(source="static")
+    assert cfg.fusion.dynamic_share == 0.5
+    off_cfg = cfg.model_copy(update={"fusion": cfg.fusion.model_copy(update={"dynamic_share": None})})
+    on = run_pipeline(_frames([None, None]), cfg, _two_thirds_person).classes()
+    off = run_pipeline(_frames([None, None]), off_cfg, _two_thirds_person).classes()
+    seen = on != 255
+    changed = on != off
+    assert seen.sum() > 1000
+    assert np.mean(on[seen] == SemanticClass.PERSON) > 0.95
+    assert np.mean(changed[seen]) > 0.8  # the rest: cells of few pixels, above 80% person or below the share
+    assert np.all(on[changed] == SemanticClass.PERSON) and np.all(off[changed] == SemanticClass.OBSTACLE)
+
+
 def test_imu_pose_from_gravity_gives_the_same_map() -> None:
     """At rest the accelerometer reads +g along map z; expressed in the color optical frame that is R^T (0, 0, g)."""
     frames = _frames([None, None, None])

@@ -207,6 +207,24 @@ def test_walkable_merge_labels_ground_stairs_mixtures_walkable_only() -> None:
     assert emap.classes(0.8, merge_walkable=True).tolist() == [[g, s, o, g]]
 
 
+def test_a_person_standing_on_the_floor_holds_a_mixed_cell_by_the_dynamic_share() -> None:
+    g, s, p, b, o = (
+        SemanticClass.GROUND, SemanticClass.STAIRS, SemanticClass.PERSON, SemanticClass.BACKGROUND,
+        SemanticClass.OBSTACLE,
+    )  # fmt: skip
+    # person/ground 60/40, person/stairs 50/50 (exactly the share), person/ground 40/60, person/ground/wall 60/20/20
+    emap = _fused_row(
+        {0: [p] * 6 + [g] * 4, 1: [p] * 5 + [s] * 5, 2: [p] * 4 + [g] * 6, 3: [p] * 6 + [g] * 2 + [b] * 2}
+    )
+    assert emap.classes(0.8, dynamic=[p], dynamic_share=0.5).tolist() == [[p, p, o, o]]
+    assert emap.classes(0.8, dynamic=[p], dynamic_share=0.4).tolist() == [[p, p, p, o]]  # 60% walkable + 40% > 80%
+    assert emap.classes(0.8, dynamic=[p], dynamic_share=0.55).tolist() == [[p, o, o, o]]
+    assert emap.classes(0.8).tolist() == [[o, o, o, o]]  # the dominance rule alone: no class above 80%
+    assert emap.classes(0.8, dynamic=[], dynamic_share=0.5).tolist() == [[o, o, o, o]]
+    merged = emap.classes(0.8, merge_walkable=True, dynamic=[p], dynamic_share=0.5)
+    assert merged.tolist() == [[p, p, o, o]]  # no mixture here is 80% walkable, so the merge changes nothing
+
+
 def test_person_then_floor_decays_to_ground() -> None:
     params = FusionConfig(dynamic_classes=())  # the person's heights are fused too, so the height follows below
     lam, dom = params.class_decay, params.class_dominance

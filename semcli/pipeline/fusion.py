@@ -107,8 +107,12 @@ them it is not (the gate decides per frame, the clamps apply per frame).
     decays): they are the floor at a person's feet that the segmenter labelled person, in cells that no other frame
     sees (on the sample session 101 floor cells were mapped person this way). Every cell reads the heights as the
     frame's rays left them, before its updates, so the order of the cells does not matter.
-  Measured over synthetic sessions in README, "People in the class layer" and "A person's label spilt onto the
-  floor".
+  And one in the class layer (grid.ElevationMap.classes, ``dynamic_share``): a cell where no class dominates but a
+  dynamic class and the walkable classes together do is the dynamic class's if it holds at least that share. The
+  views that see the floor under a person's arms, where the arm is out of the image or in the next cell, vote
+  ground in the person's cells; those are not a rival surface, so the cell is the person's, not obstacle.
+  Measured over synthetic sessions in README, "People in the class layer", "A person's label spilt onto the
+  floor" and "A person standing on the floor".
 """
 
 from __future__ import annotations

@@ -6,6 +6,7 @@ the gravity-aligned map frame; row 0 is the smallest y. Memory depends on the ma
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -56,22 +57,42 @@ class ElevationMap:
         self.count = np.zeros(shape, np.uint32)
         self.class_evidence = np.zeros((*shape, NUM_CLASSES), np.float32)
 
-    def classes(self, dominance: float, *, merge_walkable: bool = False) -> np.ndarray:
+    def classes(
+        self,
+        dominance: float,
+        *,
+        merge_walkable: bool = False,
+        dynamic: Sequence[int] = (),
+        dynamic_share: float | None = None,
+    ) -> np.ndarray:
         """(rows, cols) uint8 class layer: the dominant class where its share of the evidence exceeds
         ``dominance`` (0.8 in the paper), OBSTACLE where no class dominates, UNOBSERVED where nothing was seen.
         With ``merge_walkable`` a cell where no class dominates but the walkable classes (ground, stairs) together
-        do takes the larger of them (ground on a tie): mixing up two walkable classes does not make an obstacle."""
+        do takes the larger of them (ground on a tie): mixing up two walkable classes does not make an obstacle.
+        With ``dynamic_share`` a cell still without a class, where the strongest of the ``dynamic`` class ids and
+        the walkable classes together exceed ``dominance``, takes that dynamic class if it holds at least
+        ``dynamic_share``: a person standing on the floor that some views saw under them is not a mixed surface."""
         total = self.class_evidence.sum(axis=2)
         best = self.class_evidence.argmax(axis=2).astype(np.uint8)
         share = np.divide(self.class_evidence.max(axis=2), total, out=np.zeros_like(total), where=total > 0)
         out = np.where(share > dominance, best, np.uint8(SemanticClass.OBSTACLE)).astype(np.uint8)
         out[best == SemanticClass.BACKGROUND] = SemanticClass.OBSTACLE
+        walkable = np.array(sorted(TRAVERSABLE), np.uint8)
+        evidence = self.class_evidence[..., walkable]
+        walk_share = np.divide(evidence.sum(axis=2), total, out=np.zeros_like(total), where=total > 0)
         if merge_walkable:
-            walkable = np.array(sorted(TRAVERSABLE), np.uint8)
-            evidence = self.class_evidence[..., walkable]
-            walk_share = np.divide(evidence.sum(axis=2), total, out=np.zeros_like(total), where=total > 0)
             merged = (out == SemanticClass.OBSTACLE) & (walk_share > dominance)
             out[merged] = walkable[evidence.argmax(axis=2)][merged]
+        if dynamic_share is not None and len(dynamic):
+            ids = np.asarray(dynamic, np.uint8)
+            moving = self.class_evidence[..., ids]
+            moving_share = np.divide(moving.max(axis=2), total, out=np.zeros_like(total), where=total > 0)
+            standing = (
+                (out == SemanticClass.OBSTACLE)
+                & (moving_share >= dynamic_share)
+                & (moving_share + walk_share > dominance)
+            )
+            out[standing] = ids[moving.argmax(axis=2)][standing]
         out[total <= 0] = UNOBSERVED
         return out
 

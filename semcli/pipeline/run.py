@@ -37,7 +37,7 @@ from semcli.errors import InputError
 from semcli.frame import Frame
 from semcli.geometry import RigidTransform
 from semcli.pipeline.cloud import SemanticCloud, semantic_cloud
-from semcli.pipeline.fusion import add_map_offset_variance, fuse, refit_map_offset
+from semcli.pipeline.fusion import add_map_offset_variance, dynamic_lookup, fuse, refit_map_offset
 from semcli.pipeline.grid import ElevationMap, GridGeometry
 from semcli.pipeline.height import HeightMeasurements, compute_heights
 from semcli.pipeline.pose import gravity_pose, static_pose
@@ -173,8 +173,14 @@ class RunResult:
         return self.tiles.dense()
 
     def classes(self) -> np.ndarray:
-        """The class layer by this run's fusion rule (dominance, walkable merge): the one build-map writes."""
-        return self.emap.classes(self.fusion.class_dominance, merge_walkable=self.fusion.merge_walkable)
+        """The class layer by this run's fusion rules (dominance, walkable merge, dynamic share): the one build-map
+        writes."""
+        return self.emap.classes(
+            self.fusion.class_dominance,
+            merge_walkable=self.fusion.merge_walkable,
+            dynamic=np.flatnonzero(dynamic_lookup(self.fusion.dynamic_classes, NUM_CLASSES)).tolist(),
+            dynamic_share=self.fusion.dynamic_share,
+        )
 
 
 class _RateColumn(ProgressColumn):
