@@ -59,6 +59,7 @@ fusion:                     # semcli/pipeline/fusion.py documents the model
   class_dominance: 0.8      # a cell's class is the dominant one above this share of its evidence, else obstacle
   merge_walkable: true      # no class dominates but ground + stairs do: the larger of the two, not obstacle
   dynamic_share: 0.5        # no class dominates but a person + ground/stairs do: the person's if it holds this share
+  dynamic_closing: 0.04     # m: floor cells in a gap up to twice this wide between a person's cells are the person's
   class_decay: 0.9          # decay of a cell's class evidence per observed frame, so a person who walked away fades
   dynamic_decay: 0.7        # decay of a dynamic class's evidence per frame that sees its cell without it (the trail)
 

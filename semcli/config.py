@@ -201,6 +201,11 @@ class FusionConfig(Strict):
     class's if it holds at least this share of the evidence (grid.ElevationMap.classes): the floor that some views
     saw under a person's arms is not a rival surface, so the cell is the person's rather than obstacle. Both are
     untraversable, so the traversable layer is the same. None: obstacle, as the dominance rule alone gives."""
+    dynamic_closing: NonNegative = 0.04
+    """Half-width (m, rounded to whole cells) of the square by which each dynamic class's cells are closed in the
+    class layer; the ground and stairs cells the closing adds take the class (grid.ElevationMap.classes): the floor
+    seen through a gap up to twice as wide between a person's cells, between the legs or under an arm, lies under
+    the person (it is untraversable, too). Walls stay obstacle. 0: no closing."""
     class_decay: Annotated[float, Field(gt=0, le=1)] = 0.9
     """Factor on a cell's class evidence per frame in which the cell is observed (1 = plain counts)."""
     dynamic_decay: Annotated[float, Field(gt=0, le=1)] = 0.7

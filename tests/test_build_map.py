@@ -111,6 +111,29 @@ def test_the_run_s_class_layer_gives_the_cells_of_a_person_on_the_floor_by_fusio
     assert np.all(on[changed] == SemanticClass.PERSON) and np.all(off[changed] == SemanticClass.OBSTACLE)
 
 
+def _person_stripes(frame: Frame, pose: RigidTransform | None = None) -> np.ndarray:
+    """A 'model' that labels every other band of 6 pixel columns of the step scene person."""
+    labels = frame.ground_truth.class_image.copy()
+    labels[:, (np.arange(labels.shape[1]) // 6) % 2 == 0] = SemanticClass.PERSON
+    return labels
+
+
+def test_the_run_s_class_layer_closes_the_floor_between_a_person_s_cells_by_fusion_dynamic_closing() -> None:
+    """Bands of person pixels map to bands of person cells; the floor and tread cells between them that a closing
+    of half-width dynamic_closing (0.04 m: 1 cell of 5 cm) adds become person, and no other cell changes."""
+    cfg = _config(source="static")
+    assert cfg.fusion.dynamic_closing == 0.04 and cfg.map.resolution == 0.05
+    result = run_pipeline(_frames([None, None]), cfg, _person_stripes)
+    rules = {"merge_walkable": True, "dynamic": [SemanticClass.PERSON], "dynamic_share": 0.5}
+    unclosed = result.emap.classes(0.8, **rules)
+    closed = result.classes()
+    changed = closed != unclosed
+    assert changed.sum() > 500
+    assert np.all(closed[changed] == SemanticClass.PERSON)
+    assert np.all(np.isin(unclosed[changed], [SemanticClass.GROUND, SemanticClass.STAIRS]))
+    np.testing.assert_array_equal(closed, result.emap.classes(0.8, **rules, dynamic_closing=0.04))
+
+
 def test_imu_pose_from_gravity_gives_the_same_map() -> None:
     """At rest the accelerometer reads +g along map z; expressed in the color optical frame that is R^T (0, 0, g)."""
     frames = _frames([None, None, None])

@@ -36,3 +36,45 @@ def test_cell_indexing() -> None:
     x, y = geo.cell_centres()
     np.testing.assert_allclose(x, [-0.2, -0.1, 0.0, 0.1, 0.2], atol=1e-12)
     np.testing.assert_allclose(y, [1.05, 1.15, 1.25, 1.35], atol=1e-12)
+
+
+_CHAR = {
+    "g": SemanticClass.GROUND, "s": SemanticClass.STAIRS, "P": SemanticClass.PERSON, "D": SemanticClass.DOOR,
+    "o": SemanticClass.BACKGROUND,
+}  # fmt: skip
+
+
+def _drawn(rows: list[str], resolution: float) -> ElevationMap:
+    """A map whose cells hold all their evidence in the class drawn at them (' ': unobserved)."""
+    emap = ElevationMap(GridGeometry(rows=len(rows), cols=len(rows[0]), resolution=resolution, origin_xy=(0.0, 0.0)))
+    for i, row in enumerate(rows):
+        for j, ch in enumerate(row):
+            if ch != " ":
+                emap.class_evidence[i, j, _CHAR[ch]] = 1.0
+    return emap
+
+
+def _text(classes: np.ndarray) -> list[str]:
+    back = {int(v): k for k, v in _CHAR.items() if k != "o"} | {SemanticClass.OBSTACLE: "o", UNOBSERVED: " "}
+    return ["".join(back[int(c)] for c in row) for row in classes]
+
+
+def test_dynamic_closing_gives_the_floor_in_a_narrow_gap_between_a_person_s_cells_to_the_person() -> None:
+    """Each case in its own row, 5 rows from the next so that a 5x5 closing cannot join them: gaps of 4 and 5 floor
+    cells, of 1 stairs cell, and gaps of wall, door and unobserved cells between person cells."""
+    cases = ["gPggggPgPgggggPg", "gPsPgggggPoPgggggPDPgggggP Pg"]
+    drawn = []
+    for case in cases:
+        drawn += [case.ljust(29, "g")] + ["g" * 29] * 5
+    emap = _drawn(drawn, 0.02)
+    closed = _text(emap.classes(0.8, dynamic=[SemanticClass.PERSON], dynamic_closing=0.04))
+    assert closed[0] == "gPPPPPPPPgggggPg".ljust(29, "g")  # 4 cells (8 cm) and 1 filled, 5 not; along the edge too
+    assert closed[6] == "gPPPgggggPoPgggggPDPgggggP Pg"  # stairs filled; wall, door and unobserved kept
+    assert all(row == "g" * 29 for i, row in enumerate(closed) if i % 6)  # the closing adds nothing beside a row
+    assert _text(emap.classes(0.8, dynamic=[SemanticClass.PERSON])) == drawn
+    assert _text(emap.classes(0.8, dynamic=[], dynamic_closing=0.04)) == drawn
+    coarse = _text(_drawn(drawn, 0.05).classes(0.8, dynamic=[SemanticClass.PERSON], dynamic_closing=0.04))
+    assert coarse[0] == "gPggggPPPgggggPg".ljust(29, "g") and coarse[6] == closed[6]  # 0.8 cells -> 1: gaps <= 2
+    assert _drawn(drawn, 0.1).classes(0.8, dynamic=[SemanticClass.PERSON], dynamic_closing=0.04).tolist() == (
+        _drawn(drawn, 0.1).classes(0.8).tolist()
+    )  # 0.4 cells -> 0: no closing

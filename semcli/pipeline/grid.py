@@ -10,6 +10,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy import ndimage
 
 from semcli.classes import NUM_CLASSES, TRAVERSABLE, UNOBSERVED, SemanticClass
 
@@ -64,6 +65,7 @@ class ElevationMap:
         merge_walkable: bool = False,
         dynamic: Sequence[int] = (),
         dynamic_share: float | None = None,
+        dynamic_closing: float = 0.0,
     ) -> np.ndarray:
         """(rows, cols) uint8 class layer: the dominant class where its share of the evidence exceeds
         ``dominance`` (0.8 in the paper), OBSTACLE where no class dominates, UNOBSERVED where nothing was seen.
@@ -71,7 +73,10 @@ class ElevationMap:
         do takes the larger of them (ground on a tie): mixing up two walkable classes does not make an obstacle.
         With ``dynamic_share`` a cell still without a class, where the strongest of the ``dynamic`` class ids and
         the walkable classes together exceed ``dominance``, takes that dynamic class if it holds at least
-        ``dynamic_share``: a person standing on the floor that some views saw under them is not a mixed surface."""
+        ``dynamic_share``: a person standing on the floor that some views saw under them is not a mixed surface.
+        With ``dynamic_closing`` (m, rounded to whole cells) each dynamic class's cells are closed by a square of that
+        half-width, and the walkable cells the closing adds take the class: the floor seen through a gap up to twice
+        as wide between a person's cells (between the legs, under an arm) lies under the person."""
         total = self.class_evidence.sum(axis=2)
         best = self.class_evidence.argmax(axis=2).astype(np.uint8)
         share = np.divide(self.class_evidence.max(axis=2), total, out=np.zeros_like(total), where=total > 0)
@@ -93,6 +98,14 @@ class ElevationMap:
                 & (moving_share + walk_share > dominance)
             )
             out[standing] = ids[moving.argmax(axis=2)][standing]
+        radius = round(dynamic_closing / self.geometry.resolution)
+        if radius > 0:
+            square = np.ones((2 * radius + 1, 2 * radius + 1), np.bool_)
+            inner = (slice(radius, -radius), slice(radius, -radius))
+            for c in dynamic:
+                mask = out == c
+                closed = ndimage.binary_closing(np.pad(mask, radius), structure=square)[inner]  # the map's edge
+                out[closed & ~mask & np.isin(out, walkable)] = c  # does not erode what lies along it
         out[total <= 0] = UNOBSERVED
         return out
 

@@ -173,13 +173,14 @@ class RunResult:
         return self.tiles.dense()
 
     def classes(self) -> np.ndarray:
-        """The class layer by this run's fusion rules (dominance, walkable merge, dynamic share): the one build-map
-        writes."""
+        """The class layer by this run's fusion rules (dominance, walkable merge, dynamic share and closing): the one
+        build-map writes."""
         return self.emap.classes(
             self.fusion.class_dominance,
             merge_walkable=self.fusion.merge_walkable,
             dynamic=np.flatnonzero(dynamic_lookup(self.fusion.dynamic_classes, NUM_CLASSES)).tolist(),
             dynamic_share=self.fusion.dynamic_share,
+            dynamic_closing=self.fusion.dynamic_closing,
         )
 
 
