@@ -107,10 +107,12 @@ them it is not (the gate decides per frame, the clamps apply per frame).
     decays): they are the floor at a person's feet that the segmenter labelled person, in cells that no other frame
     sees (on the sample session 101 floor cells were mapped person this way). Every cell reads the heights as the
     frame's rays left them, before its updates, so the order of the cells does not matter.
-  And one in the class layer (grid.ElevationMap.classes, ``dynamic_share``): a cell where no class dominates but a
-  dynamic class and the walkable classes together do is the dynamic class's if it holds at least that share. The
-  views that see the floor under a person's arms, where the arm is out of the image or in the next cell, vote
-  ground in the person's cells; those are not a rival surface, so the cell is the person's, not obstacle.
+  And two in the class layer (grid.ElevationMap.classes), for the floor under a person, which views that do not
+  see the arm or the torso above it (out of the image, or its points in the next cell) label ground:
+  - ``dynamic_share``: a cell where no class dominates but a dynamic class and the walkable classes together do is
+    the dynamic class's if it holds at least that share (those floor votes are not a rival surface), not obstacle.
+  - ``dynamic_closing``: the walkable cells that a closing of a dynamic class's cells by a square of that
+    half-width adds are the dynamic class's: the floor seen between the legs or under an arm lies under the person.
   Measured over synthetic sessions in README, "People in the class layer", "A person's label spilt onto the
   floor" and "A person standing on the floor".
 """
