@@ -47,12 +47,13 @@ noisy_session:                    # mapped with --set fusion.registration=true (
 # twentieth, its whole class-image path trained and blended with its start since the twenty-second):
 # `make demo` semantic cell accuracy >= 90% (95.69%; 95.22% before the fusion's person rules), ground IoU >= 90%
 # (95.2%), stairs IoU >= 85% (95.7%) and person IoU >= 50% (52.4% since the class layer's person rules of the
-# twenty-fifth session, 35.1% before; with the recorded labels 53.7%: one session, so no bar here; the RGB head
-# before it 94.4 / 93.9 / 90.8% accuracy / ground / stairs, and a
-# replay of that one's training on another machine 74.8% stairs IoU: sample_data/README.md), the seed-11 session
-# >= 85% (94.9%), the test split's mask mAP >= 35% by the class image's regions as instances (45.5%, since the
-# nineteenth session; the prototype masks 8.5%), its per-pixel semantic accuracy >= 92% (92.07% upsampled guided by
-# depth as build-map does, since the twenty-second session: too thin a margin for a bar, and the 150-image split is
+# twenty-fifth session, 35.1% before; 53.7% with the recorded labels; no bar: with the model a map's person IoU
+# spans 0-52% over the synthetic sessions, README "A person standing on the floor"; the RGB head before it 94.4 /
+# 93.9 / 90.8% accuracy / ground / stairs, and a replay of that one's training on another machine 74.8% stairs
+# IoU: sample_data/README.md), the seed-11 session >= 85% (94.9%), the test split's mask mAP >= 35% by the class
+# image's regions as instances (45.5%, since the nineteenth session; the prototype masks 8.5%), its per-pixel
+# semantic accuracy >= 92% (92.07% upsampled guided by depth as build-map does, since the twenty-second session:
+# too thin a margin for a bar, and the 150-image split is
 # too slow to render for CI). Not met: door >= 50% (0%: an edge sliver the head labels 8.6%; 73.5% with the
 # recorded labels); the test split's mask AP50 >= 65% (regions 60.7%,
 # prototype masks 17.2%; sample_data/README.md records where the training runs stand). The

@@ -1,8 +1,8 @@
 """Semantic class ids shared by segmentation, synthetic ground truth and the map.
 
 Segmentation predicts the four object classes (ids 1-4, 0 is background). The map adds OBSTACLE for
-cells whose observations are mixed (beyond ground and stairs, with fusion.merge_walkable, and a person standing on
-them, with fusion.dynamic_share) or unlabelled (walls, loose objects): unknown surfaces are unsafe.
+cells whose observations are mixed (other than ground/stairs mixtures, with fusion.merge_walkable, or a person over
+walkable evidence, with fusion.dynamic_share) or unlabelled (walls, loose objects): unknown surfaces are unsafe.
 """
 
 from enum import IntEnum

@@ -16,7 +16,7 @@ from typing import Annotated, Any, Literal, TypeVar
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from semcli.classes import SEGMENTATION_CLASSES
+from semcli.classes import SEGMENTATION_CLASSES, TRAVERSABLE, SemanticClass
 from semcli.errors import InputError
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -202,10 +202,11 @@ class FusionConfig(Strict):
     saw under a person's arms is not a rival surface, so the cell is the person's rather than obstacle. Both are
     untraversable, so the traversable layer is the same. None: obstacle, as the dominance rule alone gives."""
     dynamic_closing: NonNegative = 0.04
-    """Half-width (m, rounded to whole cells) of the square by which each dynamic class's cells are closed in the
-    class layer; the ground and stairs cells the closing adds take the class (grid.ElevationMap.classes): the floor
-    seen through a gap up to twice as wide between a person's cells, between the legs or under an arm, lies under
-    the person (it is untraversable, too). Walls stay obstacle. 0: no closing."""
+    """Half-width (m, rounded to the nearest whole cell, halves up) of the square by which each dynamic class's cells
+    are closed in the class layer; the ground and stairs cells the closing adds take the class
+    (grid.ElevationMap.classes): the floor seen through a gap up to twice as wide (along a row or a column) between
+    a person's cells, between the legs or under an arm, lies under the person (it is untraversable, too). Walls
+    stay obstacle. 0: no closing."""
     class_decay: Annotated[float, Field(gt=0, le=1)] = 0.9
     """Factor on a cell's class evidence per frame in which the cell is observed (1 = plain counts)."""
     dynamic_decay: Annotated[float, Field(gt=0, le=1)] = 0.7
@@ -218,6 +219,9 @@ class FusionConfig(Strict):
         unknown = [name for name in v if name not in SEGMENTATION_CLASSES]
         if unknown:
             raise ValueError(f"unknown class {unknown[0]!r} (the classes are {', '.join(SEGMENTATION_CLASSES)})")
+        walkable = [name for name in v if SemanticClass[name.upper()] in TRAVERSABLE]
+        if walkable:
+            raise ValueError(f"{walkable[0]!r} is walkable: a dynamic class is a thing that stands on the terrain")
         return v
 
     @model_validator(mode="after")

@@ -96,10 +96,12 @@ def _two_thirds_person(frame: Frame, pose: RigidTransform | None = None) -> np.n
 
 
 def test_the_run_s_class_layer_gives_the_cells_of_a_person_on_the_floor_by_fusion_dynamic_share() -> None:
-    """Person points at the floor's height claim nothing (dynamic_top_margin), so each floor cell holds about 2/3
-    person and 1/3 ground evidence: the person's by the default dynamic_share (0.5), obstacle without it."""
+    """Person points at the floor's height are not above it by dynamic_top_margin, so the floor's points keep their
+    votes: each floor cell holds about 2/3 person and 1/3 ground evidence, the person's by the default dynamic_share
+    (0.5), obstacle without it (the closing off in both, so that the share alone decides)."""
     cfg = _config(source="static")
     assert cfg.fusion.dynamic_share == 0.5
+    cfg = cfg.model_copy(update={"fusion": cfg.fusion.model_copy(update={"dynamic_closing": 0.0})})
     off_cfg = cfg.model_copy(update={"fusion": cfg.fusion.model_copy(update={"dynamic_share": None})})
     on = run_pipeline(_frames([None, None]), cfg, _two_thirds_person).classes()
     off = run_pipeline(_frames([None, None]), off_cfg, _two_thirds_person).classes()
@@ -132,6 +134,10 @@ def test_the_run_s_class_layer_closes_the_floor_between_a_person_s_cells_by_fusi
     assert np.all(closed[changed] == SemanticClass.PERSON)
     assert np.all(np.isin(unclosed[changed], [SemanticClass.GROUND, SemanticClass.STAIRS]))
     np.testing.assert_array_equal(closed, result.emap.classes(0.8, **rules, dynamic_closing=0.04))
+    still = cfg.model_copy(update={"fusion": cfg.fusion.model_copy(update={"dynamic_classes": ()})})
+    static = run_pipeline(_frames([None, None]), still, _person_stripes)  # no dynamic class: neither rule
+    np.testing.assert_array_equal(static.classes(), static.emap.classes(0.8, merge_walkable=True))
+    assert np.count_nonzero(static.classes() == SemanticClass.PERSON) > 500
 
 
 def test_imu_pose_from_gravity_gives_the_same_map() -> None:

@@ -49,6 +49,7 @@ def test_user_file_changes_only_what_it_names(tmp_path: Path) -> None:
         ("fusion:\n  class_dominance: 0\n", "fusion.class_dominance:"),
         ("pose:\n  source: gps\n", "pose.source:"),
         ("fusion:\n  dynamic_classes: [person, cat]\n", "fusion.dynamic_classes: unknown class 'cat' (the classes"),
+        ("fusion:\n  dynamic_classes: [person, stairs]\n", "fusion.dynamic_classes: 'stairs' is walkable: a dynamic"),
         ("colors:\n  stairs: blue\n", "colors.stairs:"),
         ("cloud:\n  stride: 0\n", "cloud.stride:"),
         ("map:\n  size: [12, -1]\n", "map.size.1:"),

@@ -223,6 +223,12 @@ def test_a_person_standing_on_the_floor_holds_a_mixed_cell_by_the_dynamic_share(
     assert emap.classes(0.8, dynamic=[], dynamic_share=0.5).tolist() == [[o, o, o, o]]
     merged = emap.classes(0.8, merge_walkable=True, dynamic=[p], dynamic_share=0.5)
     assert merged.tolist() == [[p, p, o, o]]  # no mixture here is 80% walkable, so the merge changes nothing
+    d = SemanticClass.DOOR
+    # two dynamic classes: the strongest holds the cell; the walkable merge goes first
+    two = _fused_row({0: [d] * 6 + [g] * 4, 1: [p] * 5 + [d] * 1 + [g] * 4, 2: [g] * 5 + [s] * 4 + [p] * 1})
+    assert two.classes(0.8, dynamic=[p, d], dynamic_share=0.5).tolist()[0][:2] == [d, p]
+    assert two.classes(0.8, dynamic=[p, d], dynamic_share=0.1).tolist()[0][2] == p
+    assert two.classes(0.8, merge_walkable=True, dynamic=[p, d], dynamic_share=0.1).tolist()[0][2] == g
 
 
 def test_person_then_floor_decays_to_ground() -> None:

@@ -61,20 +61,36 @@ def _text(classes: np.ndarray) -> list[str]:
 
 def test_dynamic_closing_gives_the_floor_in_a_narrow_gap_between_a_person_s_cells_to_the_person() -> None:
     """Each case in its own row, 5 rows from the next so that a 5x5 closing cannot join them: gaps of 4 and 5 floor
-    cells, of 1 stairs cell, and gaps of wall, door and unobserved cells between person cells."""
-    cases = ["gPggggPgPgggggPg", "gPsPgggggPoPgggggPDPgggggP Pg"]
-    drawn = []
-    for case in cases:
-        drawn += [case.ljust(29, "g")] + ["g" * 29] * 5
+    cells, of 1 stairs cell, and gaps of wall, door and unobserved cells between person cells; the first and last
+    rows lie along the map's top and bottom edges, the last row's gaps along its left and right edges."""
+    p = SemanticClass.PERSON
+    cases = ["gPggggPgPgggggPg".ljust(29, "g"), "gPsPgggggPoPgggggPDPgggggP Pg", "PggPgggggggggggggggggggggPggP"]
+    drawn = cases[0:1] + ["g" * 29] * 5 + cases[1:2] + ["g" * 29] * 5 + cases[2:3]
     emap = _drawn(drawn, 0.02)
-    closed = _text(emap.classes(0.8, dynamic=[SemanticClass.PERSON], dynamic_closing=0.04))
-    assert closed[0] == "gPPPPPPPPgggggPg".ljust(29, "g")  # 4 cells (8 cm) and 1 filled, 5 not; along the edge too
+    closed = _text(emap.classes(0.8, dynamic=[p], dynamic_closing=0.04))
+    assert closed[0] == "gPPPPPPPPgggggPg".ljust(29, "g")  # 4 cells (8 cm) and 1 filled, 5 not
     assert closed[6] == "gPPPgggggPoPgggggPDPgggggP Pg"  # stairs filled; wall, door and unobserved kept
+    assert closed[12] == "PPPPgggggggggggggggggggggPPPP"
     assert all(row == "g" * 29 for i, row in enumerate(closed) if i % 6)  # the closing adds nothing beside a row
-    assert _text(emap.classes(0.8, dynamic=[SemanticClass.PERSON])) == drawn
+    assert _text(emap.classes(0.8, dynamic=[p])) == drawn
     assert _text(emap.classes(0.8, dynamic=[], dynamic_closing=0.04)) == drawn
-    coarse = _text(_drawn(drawn, 0.05).classes(0.8, dynamic=[SemanticClass.PERSON], dynamic_closing=0.04))
+    assert _text(emap.classes(0.8, dynamic=[p], dynamic_closing=0.03)) == closed  # 1.5 cells: to the nearest, 2
+    assert _text(emap.classes(0.8, dynamic=[p], dynamic_closing=0.029))[0] == "gPggggPPPgggggPg".ljust(29, "g")
+    coarse = _text(_drawn(drawn, 0.05).classes(0.8, dynamic=[p], dynamic_closing=0.04))
     assert coarse[0] == "gPggggPPPgggggPg".ljust(29, "g") and coarse[6] == closed[6]  # 0.8 cells -> 1: gaps <= 2
-    assert _drawn(drawn, 0.1).classes(0.8, dynamic=[SemanticClass.PERSON], dynamic_closing=0.04).tolist() == (
+    assert _drawn(drawn, 0.1).classes(0.8, dynamic=[p], dynamic_closing=0.04).tolist() == (
         _drawn(drawn, 0.1).classes(0.8).tolist()
     )  # 0.4 cells -> 0: no closing
+
+
+def test_dynamic_share_decides_from_the_evidence_without_a_rounding_tie() -> None:
+    """Person 8 / ground 4 / wall 3 is exactly 80% person and walkable: obstacle; with ground 5, 81.25%: person (half
+    the evidence). Where the wall is the largest class (dominance 0.3) the cell stays obstacle."""
+    emap = _map()
+    ev = emap.class_evidence
+    ev[0, 0, [SemanticClass.PERSON, SemanticClass.GROUND, SemanticClass.BACKGROUND]] = [8, 4, 3]
+    ev[0, 1, [SemanticClass.PERSON, SemanticClass.GROUND, SemanticClass.BACKGROUND]] = [8, 5, 3]
+    ev[0, 2, [SemanticClass.BACKGROUND, SemanticClass.PERSON, SemanticClass.GROUND]] = [9, 7, 4]
+    p, o = SemanticClass.PERSON, SemanticClass.OBSTACLE
+    assert emap.classes(0.8, dynamic=[p], dynamic_share=0.5).tolist()[0][:3] == [o, p, o]
+    assert emap.classes(0.3, dynamic=[p], dynamic_share=0.3).tolist()[0][2] == o

@@ -6,6 +6,7 @@ the gravity-aligned map frame; row 0 is the smallest y. Memory depends on the ma
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -71,12 +72,13 @@ class ElevationMap:
         ``dominance`` (0.8 in the paper), OBSTACLE where no class dominates, UNOBSERVED where nothing was seen.
         With ``merge_walkable`` a cell where no class dominates but the walkable classes (ground, stairs) together
         do takes the larger of them (ground on a tie): mixing up two walkable classes does not make an obstacle.
-        With ``dynamic_share`` a cell still without a class, where the strongest of the ``dynamic`` class ids and
-        the walkable classes together exceed ``dominance``, takes that dynamic class if it holds at least
-        ``dynamic_share``: a person standing on the floor that some views saw under them is not a mixed surface.
-        With ``dynamic_closing`` (m, rounded to whole cells) each dynamic class's cells are closed by a square of that
-        half-width, and the walkable cells the closing adds take the class: the floor seen through a gap up to twice
-        as wide between a person's cells (between the legs, under an arm) lies under the person."""
+        With ``dynamic_share`` a cell still obstacle, whose largest class is not background and where the strongest
+        of the ``dynamic`` class ids (never walkable: config.FusionConfig) and the walkable classes together exceed
+        ``dominance``, takes that dynamic class if it holds at least ``dynamic_share``: a person standing on the floor
+        that some views saw under them is not a mixed surface. With ``dynamic_closing`` (m, rounded to the nearest
+        whole cell) each dynamic class's cells are closed by a square of that half-width, and the walkable cells the
+        closing adds take the class: the floor seen through a gap up to twice as wide (along a row or a column)
+        between a person's cells (between the legs, under an arm) lies under the person."""
         total = self.class_evidence.sum(axis=2)
         best = self.class_evidence.argmax(axis=2).astype(np.uint8)
         share = np.divide(self.class_evidence.max(axis=2), total, out=np.zeros_like(total), where=total > 0)
@@ -94,11 +96,12 @@ class ElevationMap:
             moving_share = np.divide(moving.max(axis=2), total, out=np.zeros_like(total), where=total > 0)
             standing = (
                 (out == SemanticClass.OBSTACLE)
+                & (best != SemanticClass.BACKGROUND)
                 & (moving_share >= dynamic_share)
-                & (moving_share + walk_share > dominance)
+                & (moving.max(axis=2) + evidence.sum(axis=2) > dominance * total)
             )
             out[standing] = ids[moving.argmax(axis=2)][standing]
-        radius = round(dynamic_closing / self.geometry.resolution)
+        radius = math.floor(dynamic_closing / self.geometry.resolution + 0.5 + 1e-9)
         if radius > 0:
             square = np.ones((2 * radius + 1, 2 * radius + 1), np.bool_)
             inner = (slice(radius, -radius), slice(radius, -radius))
