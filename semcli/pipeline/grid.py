@@ -86,19 +86,21 @@ class ElevationMap:
         out[best == SemanticClass.BACKGROUND] = SemanticClass.OBSTACLE
         walkable = np.array(sorted(TRAVERSABLE), np.uint8)
         evidence = self.class_evidence[..., walkable]
-        walk_share = np.divide(evidence.sum(axis=2), total, out=np.zeros_like(total), where=total > 0)
+        walk_total = evidence.sum(axis=2)
         if merge_walkable:
+            walk_share = np.divide(walk_total, total, out=np.zeros_like(total), where=total > 0)
             merged = (out == SemanticClass.OBSTACLE) & (walk_share > dominance)
             out[merged] = walkable[evidence.argmax(axis=2)][merged]
         if dynamic_share is not None and len(dynamic):
             ids = np.asarray(dynamic, np.uint8)
             moving = self.class_evidence[..., ids]
-            moving_share = np.divide(moving.max(axis=2), total, out=np.zeros_like(total), where=total > 0)
+            strongest = moving.max(axis=2)
+            moving_share = np.divide(strongest, total, out=np.zeros_like(total), where=total > 0)
             standing = (
                 (out == SemanticClass.OBSTACLE)
                 & (best != SemanticClass.BACKGROUND)
                 & (moving_share >= dynamic_share)
-                & (moving.max(axis=2) + evidence.sum(axis=2) > dominance * total)
+                & (strongest + walk_total > dominance * total)
             )
             out[standing] = ids[moving.argmax(axis=2)][standing]
         radius = math.floor(dynamic_closing / self.geometry.resolution + 0.5 + 1e-9)
